@@ -1,0 +1,28 @@
+# The two commands of the README. Both set up what they need first (idempotent, seconds when done).
+VENV ?= $(CURDIR)/.venv
+PY := $(VENV)/bin/python
+SCENARIO ?= config/scenarios/paper_static.yaml
+RUN_ARGS ?=
+TEST_ARGS ?=
+# Where an apt install of ROS 2 Jazzy exists, its environment is loaded first.
+ROS_ENV := if [ -f /opt/ros/jazzy/setup.bash ]; then set +u; . /opt/ros/jazzy/setup.bash; fi;
+
+.PHONY: run test setup lint bench clean
+
+setup:
+	@IOCS_VENV=$(VENV) bash scripts/bootstrap.sh
+
+run: setup
+	@$(ROS_ENV) $(VENV)/bin/iocs run $(SCENARIO) $(RUN_ARGS)
+
+test: setup
+	@$(ROS_ENV) $(PY) -m pytest $(TEST_ARGS)
+
+lint: setup
+	@$(PY) -m ruff check src tests bench
+
+bench: setup
+	@$(ROS_ENV) $(PY) bench/lockstep_speed.py && $(ROS_ENV) $(PY) bench/free_running_latency.py
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

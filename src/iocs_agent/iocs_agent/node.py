@@ -1,0 +1,195 @@
+"""The agent node: one agent's HSCL + IOCS + NCS on its own and its neighbours' topics.
+
+Thin: messages go to :class:`iocs_agent.runtime.AgentCore` and what it returns is published. The
+class does not own the rclpy context, so several agents can share one process and executor.
+
+Parameters:
+    agent_id (int): this agent; 0 is the leader. Required.
+    scenario_file (str): the scenario YAML (gains, graph, control variant, run mode). Required.
+    stale_after (float, s, default 0.25): free-running: inputs older than this stop the robot.
+
+Subscribes to ``/agent_<i>/pose`` of itself and of every agent it observes, their ``state``, and
+``/formation_goal``. Publishes ``state`` and ``cmd_vel`` in its namespace ``/agent_<i>``.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from geometry_msgs.msg import PoseStamped, Twist
+from iocs_msgs.msg import AgentState, FormationGoal
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from iocs_agent import topics
+from iocs_agent.spin import run_node
+from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
+from iocs_agent.runtime import AgentCore, CommandOut, InputError
+from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
+
+_MAX_EARLY_MESSAGES = 10_000
+
+
+class AgentNode(Node):
+    """One agent. ``agent_id`` and ``scenario_file`` may be given here or as ROS parameters."""
+
+    def __init__(self, agent_id: int | None = None, scenario_file: str | None = None, **node_kwargs: Any) -> None:
+        overrides = list(node_kwargs.pop('parameter_overrides', []))
+        if agent_id is not None:
+            overrides.append(Parameter('agent_id', value=int(agent_id)))
+            node_kwargs.setdefault('namespace', topics.agent_namespace(agent_id))
+        if scenario_file is not None:
+            overrides.append(Parameter('scenario_file', value=str(scenario_file)))
+        super().__init__('iocs_agent', parameter_overrides=overrides, **node_kwargs)
+        self.declare_parameter('agent_id', -1, ParameterDescriptor(description='this agent (0 is the leader)'))
+        self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
+        self.declare_parameter('stale_after', 0.25, ParameterDescriptor(
+            description='free-running: inputs older than this [s] stop the robot'))
+        self.agent_id = int(self.get_parameter('agent_id').value)
+        path = str(self.get_parameter('scenario_file').value)
+        if not path:
+            raise ScenarioError('parameter scenario_file is not set')
+        self.scenario: Scenario = load_scenario(path)
+        if not 0 <= self.agent_id < self.scenario.num_agents:
+            raise ScenarioError(
+                f'{path}: agents: agent_id {self.agent_id} is not one of the scenario\'s '
+                f'{self.scenario.num_agents} agents')
+        self.mode = self.scenario.run.mode
+        self.neighbours = self.scenario.formation.neighbours(self.agent_id)
+        self.stale_after_ns = int(float(self.get_parameter('stale_after').value) * 1e9)
+        self.core: AgentCore | None = None
+        self._early: list[Callable[[], None]] = []
+        self._pending: CommandOut | None = None
+        self._stopped = True
+
+        self.state_pub = self.create_publisher(AgentState, 'state', topics.publisher_qos(self.mode))
+        self.cmd_pub = self.create_publisher(Twist, 'cmd_vel', topics.command_qos(self.mode))
+        sub_qos = topics.subscriber_qos(self.mode)
+        for agent in [self.agent_id, *self.neighbours]:
+            self.create_subscription(PoseStamped, topics.pose_topic(agent),
+                                     lambda msg, a=agent: self._on_pose(a, msg), sub_qos)
+        for agent in self.neighbours:
+            self.create_subscription(AgentState, topics.state_topic(agent),
+                                     lambda msg, a=agent: self._on_state(a, msg), sub_qos)
+        self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS)
+        if self.mode == 'lockstep':
+            self._retry = self.create_timer(0.01, self._flush_command)
+            self._retry.cancel()
+        else:
+            self.create_timer(self.scenario.control.dt, self._watchdog)
+        self.get_logger().info(
+            f'agent {self.agent_id} ({self.mode}) observes {self.neighbours or "nobody (leader)"}')
+
+    # -- callbacks ---------------------------------------------------------------------------
+
+    def _on_goal(self, msg: FormationGoal) -> None:
+        try:
+            formation = msg_to_formation(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'ignoring an invalid formation goal: {exc}')
+            return
+        if formation.num_agents != self.scenario.num_agents or formation.neighbours(self.agent_id) != self.neighbours:
+            self.get_logger().error('ignoring a formation goal whose agents or graph differ from the scenario')
+            return
+        desired = [(p.start_tick, p.desired[self.agent_id]) for p in formation.phases]
+        if self.core is None:
+            self.core = AgentCore(self.agent_id, self.neighbours, self.scenario.control, desired,
+                                  stamp_to_ns(msg.header.stamp))
+            early, self._early = self._early, []
+            for replay in early:
+                replay()
+        else:
+            self.core.desired = desired
+
+    def _defer(self, replay: Callable[[], None]) -> None:
+        if len(self._early) < _MAX_EARLY_MESSAGES:
+            self._early.append(replay)
+
+    def _on_pose(self, agent: int, msg: PoseStamped) -> None:
+        if self.core is None:
+            self._defer(lambda: self._on_pose(agent, msg))
+            return
+        try:
+            out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg))
+        except InputError as exc:
+            self.get_logger().error(f'dropped a pose: {exc}', throttle_duration_sec=5.0)
+            return
+        if out is not None:
+            self.state_pub.publish(state_to_msg(self.agent_id, out))
+        if self.mode == 'lockstep':
+            self._try_lockstep()
+        elif out is not None:
+            command, problem = self.core.free_running_command(self.get_clock().now().nanoseconds, self.stale_after_ns)
+            if problem:
+                self._stop(problem)
+            else:
+                self._stopped = False
+                self.cmd_pub.publish(command_to_msg(command))
+
+    def _on_state(self, agent: int, msg: AgentState) -> None:
+        if self.core is None:
+            self._defer(lambda: self._on_state(agent, msg))
+            return
+        p = msg.position_estimate
+        try:
+            self.core.on_state(agent, int(msg.tick), [p.x, p.y], msg.psi)
+        except InputError as exc:
+            self.get_logger().error(f'dropped a state: {exc}', throttle_duration_sec=5.0)
+            return
+        if self.mode == 'lockstep':
+            self._try_lockstep()
+
+    # -- lock-step ---------------------------------------------------------------------------
+
+    def _try_lockstep(self) -> None:
+        assert self.core is not None
+        command = self.core.lockstep_command()
+        if command is not None:
+            self._pending = command
+            self._flush_command()
+
+    def _flush_command(self) -> None:
+        """Publish the pending command once the simulator's subscription has matched."""
+        if self._pending is None:
+            self._retry.cancel()
+            return
+        if self.cmd_pub.get_subscription_count() == 0:
+            self._retry.reset()
+            return
+        self.cmd_pub.publish(command_to_msg(self._pending))
+        self._pending = None
+        self._retry.cancel()
+
+    # -- free-running ------------------------------------------------------------------------
+
+    def _watchdog(self) -> None:
+        """Stop the robot when the own pose stops arriving."""
+        if self.core is None or self._stopped:
+            return
+        latest = self.core.latest_pose_stamp(self.agent_id)
+        if latest is None or self.get_clock().now().nanoseconds - latest > self.stale_after_ns:
+            self._stop('own pose stopped arriving')
+
+    def _stop(self, why: str) -> None:
+        if not self._stopped:
+            self.get_logger().warning(f'stopping the robot: {why}', throttle_duration_sec=2.0)
+        self._stopped = True
+        self.cmd_pub.publish(command_to_msg(None))
+
+    def shutdown(self) -> None:
+        """Send a stop command (free-running) before the node goes away."""
+        if self.mode == 'free' and rclpy.ok(context=self.context):
+            self.cmd_pub.publish(command_to_msg(None))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``iocs-agent --ros-args -p agent_id:=N -p scenario_file:=FILE``: one agent in one process."""
+    return run_node(AgentNode, 'iocs-agent', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,230 @@
+"""What one agent does with the messages it receives, without ROS.
+
+:class:`AgentCore` owns the agent's control-law state and decides when a tick can be computed. The
+node only turns messages into calls of ``on_pose``/``on_state`` and publishes what they return, so
+this logic is tested without a running graph. Ticks are derived from stamps: ``tick = round((stamp -
+goal_stamp) / dt)``, identical in lock-step (sim time) and free-running (wall time) runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from iocs_agent.law import (
+    ControlParams,
+    ControllerState,
+    initial_state,
+    observe,
+    published_psi,
+    relative_measurements,
+    step,
+)
+
+FloatArray = NDArray[np.float64]
+
+
+class InputError(ValueError):
+    """A message the agent cannot use (unknown agent, NaN values, a tick out of order)."""
+
+
+@dataclass(frozen=True)
+class StateOut:
+    """The agent's state of one tick, to publish to the neighbours (SI, see iocs_msgs/AgentState)."""
+
+    tick: int
+    stamp_ns: int
+    position_estimate: FloatArray
+    psi: float
+    intermediate_point: FloatArray
+    held_target: FloatArray
+
+
+@dataclass(frozen=True)
+class CommandOut:
+    """The command of one tick [m/s], [rad/s]."""
+
+    tick: int
+    stamp_ns: int
+    linear: float
+    angular: float
+
+
+@dataclass
+class _Tick:
+    """Inputs collected for one tick (lock-step)."""
+
+    own_pose: FloatArray | None = None
+    stamp_ns: int = 0
+    poses: dict[int, FloatArray] = field(default_factory=dict)
+    states: dict[int, tuple[FloatArray, float]] = field(default_factory=dict)
+
+
+class AgentCore:
+    """One agent's control loop, fed with poses and neighbour states.
+
+    Args:
+        agent_id: this agent (0 is the leader).
+        neighbours: the agents it observes.
+        params: control law parameters.
+        desired: per phase ``(start_tick, desired position of this agent (2,) [m])``.
+        goal_stamp_ns: stamp of tick 0 [ns].
+    """
+
+    def __init__(
+        self,
+        agent_id: int,
+        neighbours: list[int],
+        params: ControlParams,
+        desired: list[tuple[int, FloatArray]],
+        goal_stamp_ns: int,
+    ) -> None:
+        self.agent_id = agent_id
+        self.neighbours = list(neighbours)
+        self.params = params
+        self.desired = sorted(desired, key=lambda p: p[0])
+        self.goal_stamp_ns = goal_stamp_ns
+        self.state: ControllerState | None = None
+        self.last_tick = -1  # last observed own tick
+        self.stepped_tick = -1  # last tick a command was computed for
+        self._ticks: dict[int, _Tick] = {}
+        self._latest_pose: dict[int, tuple[int, FloatArray]] = {}
+        self._latest_state: dict[int, tuple[int, FloatArray, float]] = {}
+        self._dt_ns = params.dt * 1e9
+
+    # -- inputs ------------------------------------------------------------------------------
+
+    def tick_of(self, stamp_ns: int) -> int:
+        """The tick a stamp belongs to."""
+        return int(round((stamp_ns - self.goal_stamp_ns) / self._dt_ns))
+
+    def desired_at(self, tick: int) -> FloatArray:
+        """Own desired position [m] at ``tick``."""
+        current = self.desired[0][1]
+        for start, point in self.desired:
+            if tick >= start:
+                current = point
+        return np.asarray(current, dtype=float)
+
+    def _check_agent(self, agent: int) -> None:
+        if agent != self.agent_id and agent not in self.neighbours:
+            raise InputError(f'agent {self.agent_id} got a message of agent {agent}, which it does not observe')
+
+    @staticmethod
+    def _check_finite(values: FloatArray, what: str) -> None:
+        if not np.all(np.isfinite(values)):
+            raise InputError(f'{what} is not finite: {values.tolist()}')
+
+    def latest_pose_stamp(self, agent: int) -> int | None:
+        """Stamp [ns] of the newest pose received of ``agent``, if any."""
+        latest = self._latest_pose.get(agent)
+        return None if latest is None else latest[0]
+
+    def on_pose(self, agent: int, stamp_ns: int, pose: FloatArray) -> StateOut | None:
+        """A pose (x, y, heading) of this agent or a neighbour; returns the state to publish, if any.
+
+        In lock-step the own pose of tick k is observed at once (odometry, psi), and the resulting
+        state is returned for publishing; neighbour poses are kept for their tick.
+        """
+        self._check_agent(agent)
+        pose = np.asarray(pose, dtype=float)
+        self._check_finite(pose, f'pose of agent {agent}')
+        tick = self.tick_of(stamp_ns)
+        self._latest_pose[agent] = (stamp_ns, pose)
+        if agent != self.agent_id:
+            if tick > self.stepped_tick:
+                self._slot(tick).poses[agent] = pose
+            return None
+        if tick <= self.last_tick:
+            return None  # a repeat (e.g. a late-joining transient-local copy)
+        slot = self._slot(tick)
+        slot.own_pose, slot.stamp_ns = pose, stamp_ns
+        return self._observe(tick, stamp_ns, pose)
+
+    def on_state(self, agent: int, tick: int, position_estimate: FloatArray, psi: float) -> None:
+        """A neighbour's published state of ``tick``."""
+        self._check_agent(agent)
+        position_estimate = np.asarray(position_estimate, dtype=float)
+        self._check_finite(np.append(position_estimate, psi), f'state of agent {agent}')
+        self._latest_state[agent] = (tick, position_estimate, float(psi))
+        if tick > self.stepped_tick:
+            self._slot(tick).states[agent] = (position_estimate, float(psi))
+
+    def _slot(self, tick: int) -> _Tick:
+        return self._ticks.setdefault(tick, _Tick())
+
+    def _observe(self, tick: int, stamp_ns: int, pose: FloatArray) -> StateOut:
+        if self.state is None:
+            self.state = initial_state(self.params, pose, self.agent_id == 0)
+        else:
+            self.state = observe(self.params, self.state, pose)
+        self.last_tick = tick
+        s = self.state
+        return StateOut(
+            tick=tick,
+            stamp_ns=stamp_ns,
+            position_estimate=s.position_estimate.copy(),
+            psi=float(published_psi(self.params, s)),
+            intermediate_point=s.intermediate_point.copy(),
+            held_target=s.held_target.copy(),
+        )
+
+    # -- lock-step ---------------------------------------------------------------------------
+
+    def lockstep_command(self) -> CommandOut | None:
+        """The command of the last observed tick once every input of that tick is in, else None."""
+        tick = self.last_tick
+        if tick < 0 or tick <= self.stepped_tick:
+            return None
+        slot = self._ticks.get(tick)
+        if slot is None or slot.own_pose is None:
+            return None
+        if any(j not in slot.poses or j not in slot.states for j in self.neighbours):
+            return None
+        poses = np.array([slot.poses[j] for j in self.neighbours]).reshape(-1, 3)
+        estimates = np.array([slot.states[j][0] for j in self.neighbours]).reshape(-1, 2)
+        psi = np.array([slot.states[j][1] for j in self.neighbours])
+        command = self._step(tick, slot.stamp_ns, slot.own_pose, poses, estimates, psi)
+        for old in [k for k in self._ticks if k <= tick]:
+            del self._ticks[old]
+        return command
+
+    def _step(self, tick: int, stamp_ns: int, own: FloatArray, poses: FloatArray, estimates: FloatArray,
+              psi: FloatArray) -> CommandOut:
+        assert self.state is not None
+        z, eta = relative_measurements(own, poses)
+        mask = np.ones(len(self.neighbours), dtype=bool)
+        self.state, v, omega = step(self.params, self.state, z, eta, estimates, psi, mask, self.desired_at(tick))
+        self.stepped_tick = tick
+        return CommandOut(tick=tick, stamp_ns=stamp_ns, linear=float(v), angular=float(omega))
+
+    # -- free-running ------------------------------------------------------------------------
+
+    def free_running_command(self, now_ns: int, max_age_ns: int) -> tuple[CommandOut | None, str]:
+        """The command for the newest own pose, on the newest neighbour inputs (free-running).
+
+        Call it after ``on_pose`` returned a state for the own pose. Returns ``(command, problem)``:
+        ``problem`` is empty when a command was computed, otherwise it says which input is missing
+        or older than ``max_age_ns``, and the caller must stop the robot.
+        """
+        own = self._latest_pose.get(self.agent_id)
+        if own is None or self.last_tick <= self.stepped_tick:
+            return None, 'no new own pose'
+        stamp_ns, pose = own
+        missing = []
+        for j in self.neighbours:
+            p = self._latest_pose.get(j)
+            s = self._latest_state.get(j)
+            if p is None or now_ns - p[0] > max_age_ns:
+                missing.append(f'pose of agent {j}')
+            if s is None:
+                missing.append(f'state of agent {j}')
+        if missing:
+            return None, 'missing or stale: ' + ', '.join(missing)
+        self._ticks.clear()
+        poses = np.array([self._latest_pose[j][1] for j in self.neighbours]).reshape(-1, 3)
+        estimates = np.array([self._latest_state[j][1] for j in self.neighbours]).reshape(-1, 2)
+        psi = np.array([self._latest_state[j][2] for j in self.neighbours])
+        return self._step(self.last_tick, stamp_ns, pose, poses, estimates, psi), ''

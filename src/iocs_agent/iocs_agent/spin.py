@@ -1,0 +1,47 @@
+"""The one ``main`` of every node process: init, spin until SIGINT/SIGTERM, clean up in finally."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+
+def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None) -> int:
+    """Create the node with ``factory`` and spin it; a ``ValueError`` while creating it (bad config)
+    is printed as ``prog: message`` and gives exit code 2.
+
+    The node may define ``shutdown()``, called before it is destroyed (e.g. to stop a robot).
+    rclpy 7.1.6's EventsExecutor is not used: here it ignored SIGINT, busy-looped and lost the
+    first messages of transient-local topics.
+    """
+    rclpy.init(args=args)
+    node: Node | None = None
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ValueError as exc:
+        if node is not None:
+            raise
+        print(f'{prog}: {exc}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        # A signal shut the context down while a callback was publishing: a normal exit.
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            shutdown = getattr(node, 'shutdown', None)
+            if callable(shutdown):
+                shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

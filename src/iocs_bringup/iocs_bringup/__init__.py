@@ -1,0 +1,1 @@
+"""iocs_bringup."""

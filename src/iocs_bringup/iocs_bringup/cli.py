@@ -1,0 +1,129 @@
+"""The ``iocs`` command.
+
+    iocs run SCENARIO [--mode free] [--set control.iocs=false] [--seed 3] [--output runs]
+    iocs check SCENARIO        validate a scenario and print it in SI units
+
+SCENARIO is a YAML path or the name of a file in config/scenarios (``paper_static``). Exit codes of
+``run``: 0 converged, 1 not converged, 2 bad scenario or a failed process, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
+from iocs_agent.units import m_to_px
+from iocs_bringup.orchestrator import EXIT_ERROR, RunResult, run
+
+
+def config_dir() -> Path:
+    """``$IOCS_CONFIG_DIR``, else the repository's ``config/`` (this file is src/iocs_bringup/iocs_bringup/)."""
+    env = os.environ.get('IOCS_CONFIG_DIR')
+    return Path(env) if env else Path(__file__).resolve().parents[3] / 'config'
+
+
+def resolve_scenario(name: str) -> Path:
+    """A scenario path, or a name looked up in ``config/scenarios``."""
+    path = Path(name)
+    if path.exists() or path.suffix in ('.yaml', '.yml'):
+        return path
+    candidate = config_dir() / 'scenarios' / f'{name}.yaml'
+    return candidate if candidate.exists() else path
+
+
+def _verdict(result: RunResult) -> str:
+    if result.reason.startswith('error'):
+        return 'FAILED'
+    if result.reason == 'interrupted':
+        return 'INTERRUPTED'
+    return 'CONVERGED' if result.converged else 'NOT CONVERGED'
+
+
+def format_summary(result: RunResult) -> str:
+    """The human-readable summary of a run."""
+    mpp = result.metres_per_pixel
+    lines = [
+        f'scenario      {result.scenario} ({result.mode})',
+        f'result        {_verdict(result)} ({result.reason})',
+        f'converged at  {"tick " + str(result.converged_tick) if result.converged else "-"}'
+        + (f'  (phases: {result.phase_ticks})' if len(result.phase_ticks) > 1 else ''),
+        f'ticks run     {result.ticks} in {result.wall_time:.1f} s wall',
+        f'max excursion {result.max_excursion_m:.3f} m outside the arena',
+    ]
+    snap = result.at_convergence or result.final
+    if snap:
+        label = 'at convergence' if result.at_convergence else 'at the last tick'
+        lines.append(f'errors {label} (tick {snap["tick"]}):')
+        lines.append('  agent   position [m]   [px]    heading [rad]')
+        for i, (p, h) in enumerate(zip(snap['position_error_m'], snap['heading_error_rad'])):
+            lines.append(f'  {i:5d}   {p:12.4f}   {float(m_to_px(p, mpp)):6.2f}    {h:+.4f}')
+    lines.append(f'bag           {result.bag_path or "(not recorded)"}')
+    lines.append(f'run dir       {result.run_dir} (summary.json, logs/)')
+    return '\n'.join(lines)
+
+
+def _describe(scenario: Scenario) -> str:
+    f = scenario.formation
+    return json.dumps({
+        'name': scenario.name,
+        'agents': f.num_agents,
+        'edges (observer, observed)': f.edges,
+        'phases': [{'start_tick': p.start_tick, 'desired_m': p.desired.tolist()} for p in f.phases],
+        'control': {k: (v.value if hasattr(v, 'value') else v) for k, v in vars(scenario.control).items()
+                    if k != 'gains'} | {'gains': vars(scenario.control.gains)},
+        'run': vars(scenario.run),
+    }, indent=2, default=str)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog='iocs', description='IOCS formation control on ROS 2.')
+    sub = parser.add_subparsers(dest='command', required=True)
+    p_run = sub.add_parser('run', help='run a scenario: sim, one process per agent, recorder')
+    p_run.add_argument('scenario', help='scenario YAML, or a name in config/scenarios')
+    p_run.add_argument('--mode', choices=('lockstep', 'free'), help='override run.mode')
+    p_run.add_argument('--set', dest='overrides', action='append', default=[], metavar='SECTION.KEY=VALUE',
+                       help='override a scenario value (repeatable), e.g. control.iocs=false')
+    p_run.add_argument('--seed', type=int, help='initial-pose seed (default: the scenario\'s)')
+    p_run.add_argument('--output', default='runs', help='where run directories go (default: runs)')
+    p_run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: from the pid)')
+    p_run.add_argument('--discovery-range', default=os.environ.get('IOCS_DISCOVERY_RANGE', 'LOCALHOST'),
+                       choices=('LOCALHOST', 'SUBNET', 'OFF', 'SYSTEM_DEFAULT'),
+                       help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
+    p_run.add_argument('--no-record', action='store_true', help='do not write a bag')
+    p_run.add_argument('--json', action='store_true', help='print the summary as JSON')
+    p_check = sub.add_parser('check', help='validate a scenario and print it in SI units')
+    p_check.add_argument('scenario')
+    p_check.add_argument('--set', dest='overrides', action='append', default=[])
+    args = parser.parse_args(argv)
+
+    path = resolve_scenario(args.scenario)
+    overrides = list(args.overrides)
+    if getattr(args, 'mode', None):
+        overrides.append(f'run.mode={args.mode}')
+    try:
+        if args.command == 'check':
+            print(_describe(load_scenario(path, overrides)))
+            return 0
+        result = run(path, overrides, output_dir=args.output, domain_id=args.domain_id,
+                     discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed)
+    except ScenarioError as exc:
+        print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
+        return EXIT_ERROR
+    except ValueError as exc:
+        print(f'iocs: {exc}', file=sys.stderr)
+        return EXIT_ERROR
+    print(file=sys.stderr)
+    if args.json:
+        from dataclasses import asdict
+        print(json.dumps(asdict(result), indent=2))
+    else:
+        print(format_summary(result))
+    return result.exit_code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,370 @@
+"""Start, watch and stop a whole run: the simulator, one process per agent and the recorder.
+
+Use it from the command line (``iocs run``) or from Python::
+
+    from iocs_bringup.orchestrator import run
+    result = run('config/scenarios/paper_static.yaml', overrides=['run.mode=free'])
+    print(result.converged, result.converged_tick, result.bag_path)
+
+Every child gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (unless overridden) and the run's own
+``ROS_DOMAIN_ID``. The run stops on convergence, after ``run.max_ticks``, on ``run.wall_timeout``,
+when a child dies, or on Ctrl-C/SIGTERM; on every path every child is ended (SIGINT, then SIGKILL
+after a grace period) and the bag is closed last.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import rclpy
+import yaml
+from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import Trigger
+
+from iocs_agent import topics
+from iocs_agent.scenario import Scenario, ScenarioError, load_scenario, write_resolved
+from iocs_agent.units import m_to_px
+from iocs_bringup.monitor import ConvergenceTracker, MonitorNode
+from iocs_bringup.recorder import NODE_NAME as RECORDER_NODE
+
+EXIT_CONVERGED = 0
+EXIT_NOT_CONVERGED = 1
+EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+class RunError(RuntimeError):
+    """The run could not be started or a process failed."""
+
+
+@dataclass
+class RunResult:
+    """What a run gives back, also written as ``summary.json`` in the run directory."""
+
+    scenario: str
+    mode: str
+    reason: str  # converged | max_ticks | wall_timeout | interrupted | error: ...
+    converged: bool
+    converged_tick: int | None
+    ticks: int
+    wall_time: float
+    run_dir: str
+    bag_path: str | None
+    domain_id: int
+    phase_ticks: dict[int, int] = field(default_factory=dict)
+    max_excursion_m: float = 0.0
+    at_convergence: dict[str, Any] | None = None
+    final: dict[str, Any] | None = None
+    metres_per_pixel: float = 1.0
+
+    @property
+    def exit_code(self) -> int:
+        if self.reason == 'interrupted':
+            return EXIT_INTERRUPTED
+        if self.reason.startswith('error'):
+            return EXIT_ERROR
+        return EXIT_CONVERGED if self.converged else EXIT_NOT_CONVERGED
+
+
+def recorded_topics(num_agents: int, mode: str) -> dict[str, str]:
+    """Topic -> type of everything a run records."""
+    out = {topics.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal'}
+    if mode == 'lockstep':
+        out[topics.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
+    for i in range(num_agents):
+        out[topics.pose_topic(i)] = 'geometry_msgs/msg/PoseStamped'
+        out[topics.state_topic(i)] = 'iocs_msgs/msg/AgentState'
+        out[topics.cmd_topic(i)] = 'geometry_msgs/msg/Twist'
+    return out
+
+
+def default_domain_id() -> int:
+    """A domain id for this run (1..100, from the pid), so that parallel runs do not meet."""
+    return 1 + os.getpid() % 100
+
+
+def ros_environment(domain_id: int, discovery_range: str = 'LOCALHOST') -> dict[str, str]:
+    """The environment of every ROS process of a run."""
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM if the orchestrator dies, even by SIGKILL (Linux)."""
+    try:
+        libc = ctypes.CDLL('libc.so.6', use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+class _Child:
+    """One child process, its log file and how to end it."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], log_path: Path) -> None:
+        self.name = name
+        self.log_path = log_path
+        self.log = log_path.open('wb')
+        self.proc = subprocess.Popen(argv, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return '\n'.join(self.log_path.read_text(errors='replace').splitlines()[-lines:])
+        except OSError:
+            return ''
+
+    def interrupt(self) -> None:
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+
+    def wait_or_kill(self, deadline: float) -> None:
+        try:
+            self.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+
+
+def _ros_params_file(path: Path, scenario_file: Path, scenario: Scenario, bag_path: Path | None,
+                     record: dict[str, str]) -> Path:
+    params: dict[str, Any] = {'/**': {'ros__parameters': {'scenario_file': str(scenario_file)}}}
+    for i in range(scenario.num_agents):
+        params[f'{topics.agent_namespace(i)}/iocs_agent'] = {'ros__parameters': {'agent_id': i}}
+    if bag_path is not None:
+        params[f'/{RECORDER_NODE}'] = {'ros__parameters': {
+            'bag_path': str(bag_path), 'topics': [f'{t}={m}' for t, m in record.items()], 'flush_period': 0.5}}
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    return path
+
+
+def _stderr_progress(stream: TextIO) -> Callable[[str], None]:
+    tty = stream.isatty()
+
+    def show(line: str) -> None:
+        stream.write(('\r' + line.ljust(78)) if tty else line + '\n')
+        stream.flush()
+    return show
+
+
+def run(
+    scenario_path: str | Path,
+    overrides: Sequence[str] = (),
+    *,
+    output_dir: str | Path = 'runs',
+    domain_id: int | None = None,
+    discovery_range: str = 'LOCALHOST',
+    record: bool = True,
+    seed: int | None = None,
+    startup_timeout: float = 60.0,
+    progress: Callable[[str], None] | None = None,
+) -> RunResult:
+    """Run a scenario end to end and return its result.
+
+    Args:
+        scenario_path: the scenario YAML.
+        overrides: ``section.key=value`` changes to the scenario (e.g. ``control.iocs=false``).
+        output_dir: where the run directory (scenario, params, logs, bag, summary) is created.
+        domain_id: ROS_DOMAIN_ID of the run; default from the pid.
+        discovery_range: ROS_AUTOMATIC_DISCOVERY_RANGE; keep LOCALHOST on shared machines.
+        record: write a bag.
+        seed: initial-pose seed, overriding the scenario's.
+        startup_timeout: seconds to wait for every node to come up.
+        progress: called with a one-line status about once a second; default: stderr.
+
+    Raises:
+        ScenarioError: the scenario is invalid (nothing was started).
+    """
+    scenario = load_scenario(scenario_path, overrides)
+    show = progress or _stderr_progress(sys.stderr)
+    domain = default_domain_id() if domain_id is None else int(domain_id)
+    if not 0 <= domain <= 232:
+        raise ValueError(f'domain_id must be in 0..232, got {domain}')
+    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
+    run_dir = Path(output_dir) / f'{scenario.name}-{stamp}-{os.getpid()}'
+    (run_dir / 'logs').mkdir(parents=True)
+    scenario_file = write_resolved(scenario, run_dir / 'scenario.yaml')
+    mode = scenario.run.mode
+    record_topics = recorded_topics(scenario.num_agents, mode)
+    bag_path = run_dir / 'bag' if record else None
+    params_file = _ros_params_file(run_dir / 'params.yaml', scenario_file.resolve(), scenario,
+                                   bag_path.resolve() if bag_path else None, record_topics)
+
+    env = ros_environment(domain, discovery_range)
+    # This process joins the run's graph too (the monitor): same domain and discovery range.
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+
+    py = sys.executable
+    ros_args = ['--ros-args', '--params-file', str(params_file)]
+    sim_args = ros_args + (['-p', f'seed:={seed}'] if seed is not None else [])
+    specs: list[tuple[str, list[str]]] = []
+    if record:
+        specs.append(('recorder', [py, '-m', 'iocs_bringup.recorder', *ros_args]))
+    specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args]))
+    for i in range(scenario.num_agents):
+        specs.append((f'agent_{i}', [py, '-m', 'iocs_agent.node', *ros_args, '-r',
+                                     f'__ns:={topics.agent_namespace(i)}']))
+
+    tracker = ConvergenceTracker(scenario.formation, scenario.control, scenario.run.convergence_box,
+                                 scenario.run.max_ticks, scenario.arena)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    children: list[_Child] = []
+    monitor: MonitorNode | None = None
+    started = time.monotonic()
+    reason = 'error: not started'
+    previous_sigterm = _raise_on_sigterm()
+    try:
+        monitor = MonitorNode(tracker, mode, context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(monitor)
+        for name, argv in specs:
+            children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
+        show(f'{scenario.name}: started {len(children)} processes (ROS_DOMAIN_ID={domain}), waiting for the graph')
+        _wait_for_graph(monitor, executor, children, scenario.num_agents, list(record_topics) if record else [],
+                        startup_timeout)
+        _call_start(monitor, executor, children)
+        reason = _watch(monitor, executor, children, tracker, scenario, show)
+    except KeyboardInterrupt:
+        reason = 'interrupted'
+    except RunError as exc:
+        reason = f'error: {exc}'
+    finally:
+        _stop_children(children)
+        if monitor is not None:
+            monitor.destroy_node()
+        rclpy.try_shutdown(context=context)
+        signal.signal(signal.SIGTERM, previous_sigterm)
+    wall = time.monotonic() - started
+    result = RunResult(
+        scenario=scenario.name,
+        mode=mode,
+        reason=reason,
+        converged=tracker.converged_tick is not None,
+        converged_tick=tracker.converged_tick,
+        ticks=tracker.last.tick if tracker.last else 0,
+        wall_time=wall,
+        run_dir=str(run_dir),
+        bag_path=str(bag_path) if bag_path else None,
+        domain_id=domain,
+        phase_ticks=dict(tracker.phase_ticks),
+        max_excursion_m=tracker.max_excursion,
+        at_convergence=tracker.converged.as_dict() if tracker.converged else None,
+        final=tracker.last.as_dict() if tracker.last else None,
+        metres_per_pixel=scenario.metres_per_pixel,
+    )
+    (run_dir / 'summary.json').write_text(json.dumps(asdict(result), indent=2))
+    return result
+
+
+def _raise_on_sigterm() -> Any:
+    """SIGTERM ends a run like Ctrl-C (only possible in the main thread)."""
+    def handler(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except ValueError:
+        return signal.getsignal(signal.SIGTERM)
+
+
+def _check_children(children: list[_Child]) -> None:
+    for child in children:
+        if not child.alive():
+            raise RunError(f'{child.name} exited with code {child.proc.returncode}; '
+                           f'its log ({child.log_path}) ends:\n{child.tail()}')
+
+
+def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child], n: int,
+                    record_topics: list[str], timeout: float) -> None:
+    """Until every node is up and the recorder has subscribed to every topic."""
+    expected = {('iocs_sim', '/')} | {('iocs_agent', topics.agent_namespace(i)) for i in range(n)}
+    deadline = time.monotonic() + timeout
+    while True:
+        executor.spin_once(timeout_sec=0.05)
+        _check_children(children)
+        missing = expected - set(monitor.get_node_names_and_namespaces())
+        unrecorded = [t for t in record_topics
+                      if not any(i.node_name == RECORDER_NODE for i in monitor.get_subscriptions_info_by_topic(t))]
+        if not missing and not unrecorded:
+            return
+        if time.monotonic() > deadline:
+            raise RunError(f'not up after {timeout:.0f} s: nodes {sorted(missing)}, '
+                           f'unrecorded topics {unrecorded[:5]}')
+
+
+def _call_start(monitor: MonitorNode, executor: Any, children: list[_Child]) -> None:
+    client = monitor.create_client(Trigger, topics.START_SERVICE)
+    deadline = time.monotonic() + 30.0
+    while not client.service_is_ready():
+        executor.spin_once(timeout_sec=0.05)
+        _check_children(children)
+        if time.monotonic() > deadline:
+            raise RunError(f'{topics.START_SERVICE} did not appear')
+    future = client.call_async(Trigger.Request())
+    while not future.done():
+        executor.spin_once(timeout_sec=0.05)
+        _check_children(children)
+        if time.monotonic() > deadline:
+            raise RunError(f'{topics.START_SERVICE} did not answer')
+    if not future.result().success:
+        raise RunError(f'the simulator refused to start: {future.result().message}')
+
+
+def _watch(monitor: MonitorNode, executor: Any, children: list[_Child], tracker: ConvergenceTracker,
+           scenario: Scenario, show: Callable[[str], None]) -> str:
+    t0 = time.monotonic()
+    next_report = t0 + 1.0
+    while True:
+        executor.spin_once(timeout_sec=0.02)
+        if tracker.done:
+            show(_progress_line(scenario, tracker, time.monotonic() - t0))
+            return 'converged' if tracker.converged_tick is not None else 'max_ticks'
+        _check_children(children)
+        now = time.monotonic()
+        if now - t0 > scenario.run.wall_timeout:
+            return 'wall_timeout'
+        if now >= next_report:
+            show(_progress_line(scenario, tracker, now - t0))
+            next_report = now + 1.0
+
+
+def _progress_line(scenario: Scenario, tracker: ConvergenceTracker, elapsed: float) -> str:
+    tick = tracker.last.tick if tracker.last else 0
+    err = float(np.max(tracker.last.position_error)) if tracker.last else float('nan')
+    rate = tick / elapsed if elapsed > 0 else 0.0
+    return (f'{scenario.name}: tick {tick}  worst error {err:.3f} m '
+            f'({float(m_to_px(err, scenario.metres_per_pixel)):.1f} px)  {rate:.0f} ticks/s')
+
+
+def _stop_children(children: list[_Child]) -> None:
+    """SIGINT to the sim and agents, then the recorder (so it records to the end); SIGKILL stragglers."""
+    others = [c for c in children if c.name != 'recorder']
+    recorder = [c for c in children if c.name == 'recorder']
+    for group, grace in ((others, 5.0), (recorder, 10.0)):
+        for child in group:
+            child.interrupt()
+        deadline = time.monotonic() + grace
+        for child in group:
+            child.wait_or_kill(deadline)

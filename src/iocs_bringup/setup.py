@@ -1,0 +1,25 @@
+from setuptools import find_packages, setup
+
+package_name = 'iocs_bringup'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='iocs maintainers',
+    maintainer_email='maintainers@iocs.example.org',
+    description='Orchestrator (the iocs command), recorder and run monitor of the IOCS system.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'iocs = iocs_bringup.cli:main',
+            'iocs-recorder = iocs_bringup.recorder:main',
+        ],
+    },
+)

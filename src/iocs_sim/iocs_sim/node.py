@@ -1,0 +1,177 @@
+"""The simulator node: unicycle robots and an ideal top-view camera, standing in for the hardware.
+
+Publishes every agent's ``/agent_<i>/pose`` (world frame, as the camera would) and the latched
+``/formation_goal``; subscribes to every ``/agent_<i>/cmd_vel``. Starts when ``/sim/start`` is called
+(or at once with ``autostart``), and only once every agent's command publisher has matched.
+
+Modes (the scenario's ``run.mode``):
+    lockstep: tick k -> k+1 only when the command of tick k of every agent has arrived; stamps and
+        ``/clock`` are sim time ``k * dt``, so the run goes as fast as messages allow.
+    free: a wall-clock timer at 1/dt; a robot keeps its last command at most ``command_timeout``,
+        then stops.
+
+Parameters:
+    scenario_file (str): the scenario YAML. Required.
+    autostart (bool, default false): start without waiting for ``/sim/start``.
+    seed (int, default -1): initial-pose seed; -1 keeps the scenario's ``initial.seed``.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, Twist
+from iocs_msgs.msg import FormationGoal
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
+
+from iocs_agent import topics
+from iocs_agent.spin import run_node
+from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
+from iocs_agent.kinematics import integrate_unicycle, saturate_twist
+from iocs_agent.scenario import ScenarioError, load_scenario
+
+
+class SimNode(Node):
+    """Kinematic simulation of all agents of a scenario."""
+
+    def __init__(self, scenario_file: str | None = None, **node_kwargs: Any) -> None:
+        overrides = list(node_kwargs.pop('parameter_overrides', []))
+        if scenario_file is not None:
+            overrides.append(Parameter('scenario_file', value=str(scenario_file)))
+        super().__init__('iocs_sim', parameter_overrides=overrides, **node_kwargs)
+        self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
+        self.declare_parameter('autostart', False, ParameterDescriptor(
+            description='start without /sim/start once every agent is matched'))
+        self.declare_parameter('seed', -1, ParameterDescriptor(
+            description='initial-pose seed; -1 keeps the scenario seed'))
+        path = str(self.get_parameter('scenario_file').value)
+        if not path:
+            raise ScenarioError('parameter scenario_file is not set')
+        self.scenario = load_scenario(path)
+        sc = self.scenario
+        seed = int(self.get_parameter('seed').value)
+        self.n = sc.num_agents
+        self.mode = sc.run.mode
+        self.dt = sc.control.dt
+        self.dt_ns = int(round(self.dt * 1e9))
+        self.poses = sc.initial.draw(self.n, seed=None if seed < 0 else seed)
+        self.limits = sc.robot if sc.run.sim_saturation else None
+        self.total_ticks = sc.formation.phases[-1].start_tick + sc.run.max_ticks
+        self.tick = 0
+        self.started = False
+        self.start_requested = bool(self.get_parameter('autostart').value)
+        self.t0_ns = 0
+        self.commands = np.zeros((self.n, 2))
+        self.received = np.zeros(self.n, dtype=bool)  # lock-step: command of this tick is in
+        self.command_time_ns = np.zeros(self.n, dtype=np.int64)  # free: arrival of the last command
+
+        self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos(self.mode))
+                          for i in range(self.n)]
+        self.goal_pub = self.create_publisher(FormationGoal, topics.GOAL_TOPIC, topics.GOAL_QOS)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK_TOPIC, topics.CLOCK_QOS)
+        self.cmd_subs = [self.create_subscription(Twist, topics.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
+                                                  topics.command_qos(self.mode)) for i in range(self.n)]
+        self.create_service(Trigger, topics.START_SERVICE, self._on_start)
+        self._start_timer = self.create_timer(0.01, self._try_start)
+        self._free_timer = None
+        self.get_logger().info(f'{sc.name}: {self.n} agents, {self.mode}, up to {self.total_ticks} ticks')
+
+    # -- start -------------------------------------------------------------------------------
+
+    def _on_start(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.started:
+            response.success, response.message = False, 'already running'
+        else:
+            self.start_requested = True
+            response.success, response.message = True, 'starting once every agent is matched'
+        return response
+
+    def _try_start(self) -> None:
+        if self.started or not self.start_requested:
+            return
+        if any(sub.get_publisher_count() == 0 for sub in self.cmd_subs):
+            return
+        self._start_timer.cancel()
+        self.started = True
+        self.t0_ns = 0 if self.mode == 'lockstep' else self.get_clock().now().nanoseconds
+        self.goal_pub.publish(formation_to_msg(self.scenario.formation, self.dt, self.t0_ns))
+        self.get_logger().info('every agent matched: starting')
+        self._publish_tick()
+        if self.mode == 'free':
+            self.command_time_ns[:] = self.get_clock().now().nanoseconds
+            self._free_timer = self.create_timer(self.dt, self._free_step)
+
+    # -- stepping ----------------------------------------------------------------------------
+
+    def _on_cmd(self, agent: int, msg: Twist) -> None:
+        command = np.array([msg.linear.x, msg.angular.z])
+        if not np.all(np.isfinite(command)):
+            self.get_logger().error(f'agent {agent}: ignoring a non-finite command {command.tolist()}',
+                                    throttle_duration_sec=5.0)
+            command = np.zeros(2)
+        if not self.started:
+            return
+        if self.mode == 'free':
+            self.commands[agent] = command
+            self.command_time_ns[agent] = self.get_clock().now().nanoseconds
+            return
+        if self.received[agent]:
+            self.get_logger().error(f'agent {agent}: a second command for tick {self.tick}; keeping the first',
+                                    throttle_duration_sec=5.0)
+            return
+        self.commands[agent] = command
+        self.received[agent] = True
+        if self.received.all():
+            self.received[:] = False
+            self._advance()
+
+    def _free_step(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        timed_out = (now - self.command_time_ns) > self.scenario.run.command_timeout * 1e9
+        self.commands[timed_out] = 0.0
+        self._advance(now)
+
+    def _advance(self, stamp_ns: int | None = None) -> None:
+        """Move every robot by its command for one tick and publish the new poses."""
+        if self.tick >= self.total_ticks:
+            return
+        v, omega = self.commands[:, 0], self.commands[:, 1]
+        if self.limits is not None:
+            v, omega = saturate_twist(v, omega, self.limits)
+        self.poses = integrate_unicycle(self.poses, v, omega, self.dt)
+        arena = self.scenario.arena
+        if arena.enforce_bounds:
+            self.poses[:, 0] = np.clip(self.poses[:, 0], 0.0, arena.width)
+            self.poses[:, 1] = np.clip(self.poses[:, 1], 0.0, arena.height)
+        self.tick += 1
+        self._publish_tick(stamp_ns)
+        if self.tick % 500 == 0:
+            self.get_logger().info(f'tick {self.tick}')
+        if self.tick >= self.total_ticks:
+            self.get_logger().info(f'reached the last tick ({self.total_ticks}); holding')
+            if self._free_timer is not None:
+                self._free_timer.cancel()
+
+    def _publish_tick(self, stamp_ns: int | None = None) -> None:
+        if stamp_ns is None:
+            stamp_ns = self.t0_ns + self.tick * self.dt_ns
+        if self.mode == 'lockstep':
+            self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp_ns)))
+        for pub, pose in zip(self.pose_pubs, self.poses):
+            pub.publish(pose_to_msg(pose, stamp_ns))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``iocs-sim --ros-args -p scenario_file:=FILE``."""
+    return run_node(SimNode, 'iocs-sim', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
