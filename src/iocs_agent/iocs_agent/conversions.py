@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PoseStamped, Twist
-from iocs_msgs.msg import AgentState, FormationGoal, FormationPhase
 from numpy.typing import NDArray
 
 from iocs_agent.formation import Formation, Phase
 from iocs_agent.geometry import quaternion_to_yaw, yaw_to_quaternion
 from iocs_agent.runtime import CommandOut, StateOut
 from iocs_agent.topics import WORLD_FRAME
+from iocs_msgs.msg import AgentState, FormationGoal, FormationPhase
 
 FloatArray = NDArray[np.float64]
 
@@ -93,7 +93,7 @@ def msg_to_formation(msg: FormationGoal) -> Formation:
     )
     return Formation(
         num_agents=int(msg.num_agents),
-        edges=tuple(zip(msg.edge_observer, msg.edge_observed)),
+        edges=tuple(zip(msg.edge_observer, msg.edge_observed, strict=True)),
         phases=phases,
         desired_heading=float(msg.desired_heading),
     )

@@ -274,7 +274,8 @@ def step(
     seen = rotate(psi_used[..., None], relative)  # y_ij: neighbour seen from the virtual agent, m-frame
 
     velocity = gains.k_p * (np.asarray(desired, dtype=float) - estimate)  # u_i, m-frame
-    disagreement = np.where(mask[..., None], np.asarray(neighbour_estimates, dtype=float) - estimate[..., None, :] - seen, 0.0)
+    estimates_j = np.asarray(neighbour_estimates, dtype=float)
+    disagreement = np.where(mask[..., None], estimates_j - estimate[..., None, :] - seen, 0.0)
     consensus = gains.k_p_hat * disagreement.sum(axis=-2)
     # sin of the whole per-edge angle theta_m,j - theta_m,i: no antipodal trap (method F17).
     edge_angle = eta - np.asarray(neighbour_psi, dtype=float) + psi_used[..., None]

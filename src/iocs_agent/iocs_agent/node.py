@@ -20,16 +20,16 @@ from typing import Any
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, Twist
-from iocs_msgs.msg import AgentState, FormationGoal
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from iocs_agent import topics
-from iocs_agent.spin import run_node
 from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
 from iocs_agent.runtime import AgentCore, CommandOut, InputError
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
+from iocs_agent.spin import run_node
+from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
 

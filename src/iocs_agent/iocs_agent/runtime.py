@@ -14,8 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from iocs_agent.law import (
-    ControlParams,
     ControllerState,
+    ControlParams,
     initial_state,
     observe,
     published_psi,

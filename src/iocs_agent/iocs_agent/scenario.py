@@ -329,18 +329,22 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
     )
 
     ini = rd.section(top['initial'], 'initial', 'initial')
-    default_x = (0.0, arena.width)
-    default_y = (0.0, arena.height)
-    x_range = tuple(px_to_m(rd.pair(ini['x_range'], 'initial.x_range'), length_scale)) if 'x_range' in ini else default_x
-    y_range = tuple(px_to_m(rd.pair(ini['y_range'], 'initial.y_range'), length_scale)) if 'y_range' in ini else default_y
+    def span(key: str, default: tuple[float, float]) -> tuple[float, float]:
+        if key not in ini:
+            return default
+        low, high = px_to_m(rd.pair(ini[key], f'initial.{key}'), length_scale)
+        return float(low), float(high)
+
+    x_range = span('x_range', (0.0, arena.width))
+    y_range = span('y_range', (0.0, arena.height))
     poses = None
     if 'poses' in ini:
         poses = rd.matrix(ini['poses'], 'initial.poses', n, 3)
         poses[:, :2] = px_to_m(poses[:, :2], length_scale)
     initial = InitialConditions(
         seed=rd.integer(ini.get('seed', 0), 'initial.seed'),
-        x_range=(float(x_range[0]), float(x_range[1])),
-        y_range=(float(y_range[0]), float(y_range[1])),
+        x_range=x_range,
+        y_range=y_range,
         leader_heading=rd.number(ini.get('leader_heading', 0.0), 'initial.leader_heading'),
         poses=poses,
     )

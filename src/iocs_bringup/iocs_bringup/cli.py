@@ -59,7 +59,7 @@ def format_summary(result: RunResult) -> str:
         label = 'at convergence' if result.at_convergence else 'at the last tick'
         lines.append(f'errors {label} (tick {snap["tick"]}):')
         lines.append('  agent   position [m]   [px]    heading [rad]')
-        for i, (p, h) in enumerate(zip(snap['position_error_m'], snap['heading_error_rad'])):
+        for i, (p, h) in enumerate(zip(snap['position_error_m'], snap['heading_error_rad'], strict=True)):
             lines.append(f'  {i:5d}   {p:12.4f}   {float(m_to_px(p, mpp)):6.2f}    {h:+.4f}')
     lines.append(f'bag           {result.bag_path or "(not recorded)"}')
     lines.append(f'run dir       {result.run_dir} (summary.json, logs/)')

@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from iocs_msgs.msg import FormationGoal
 from numpy.typing import NDArray
 from rclpy.node import Node
 
@@ -22,6 +21,7 @@ from iocs_agent.formation import Formation, in_box, position_errors
 from iocs_agent.geometry import wrap_angle
 from iocs_agent.law import ControlParams, controlled_point
 from iocs_agent.scenario import Arena
+from iocs_msgs.msg import FormationGoal
 
 FloatArray = NDArray[np.float64]
 

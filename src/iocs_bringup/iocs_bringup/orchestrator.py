@@ -34,7 +34,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from iocs_agent import topics
-from iocs_agent.scenario import Scenario, ScenarioError, load_scenario, write_resolved
+from iocs_agent.scenario import Scenario, load_scenario, write_resolved
 from iocs_agent.units import m_to_px
 from iocs_bringup.monitor import ConvergenceTracker, MonitorNode
 from iocs_bringup.recorder import NODE_NAME as RECORDER_NODE

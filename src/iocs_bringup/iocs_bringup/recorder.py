@@ -66,7 +66,7 @@ class RecorderNode(Node):
             message_class(msgtype)  # fail now on a type that does not import
         self._topic_subs: dict[str, Any] = {}
         self._poll = self.create_timer(0.05, self._subscribe_new)
-        self.create_timer(0.5, self.bag.flush)
+        self.create_timer(self.bag.flush_period, self.bag.flush)
         self.get_logger().info(f'recording {len(self.wanted)} topics to {path}')
 
     def _subscribe_new(self) -> None:

@@ -16,7 +16,15 @@ from numpy.typing import NDArray
 
 from iocs_agent.formation import Formation, in_box
 from iocs_agent.kinematics import WheelLimits, integrate_unicycle, saturate_twist
-from iocs_agent.law import ControlParams, controlled_point, initial_state, observe, published_psi, relative_measurements, step
+from iocs_agent.law import (
+    ControlParams,
+    controlled_point,
+    initial_state,
+    observe,
+    published_psi,
+    relative_measurements,
+    step,
+)
 
 FloatArray = NDArray[np.float64]
 

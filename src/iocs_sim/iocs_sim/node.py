@@ -22,9 +22,7 @@ import sys
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, Twist
-from iocs_msgs.msg import FormationGoal
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -32,10 +30,11 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from iocs_agent import topics
-from iocs_agent.spin import run_node
 from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
 from iocs_agent.kinematics import integrate_unicycle, saturate_twist
 from iocs_agent.scenario import ScenarioError, load_scenario
+from iocs_agent.spin import run_node
+from iocs_msgs.msg import FormationGoal
 
 
 class SimNode(Node):
@@ -164,7 +163,7 @@ class SimNode(Node):
             stamp_ns = self.t0_ns + self.tick * self.dt_ns
         if self.mode == 'lockstep':
             self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp_ns)))
-        for pub, pose in zip(self.pose_pubs, self.poses):
+        for pub, pose in zip(self.pose_pubs, self.poses, strict=True):
             pub.publish(pose_to_msg(pose, stamp_ns))
 
 

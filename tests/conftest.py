@@ -1,0 +1,65 @@
+"""Test-wide set-up: every ROS participant of the tests stays on this machine, in its own domain."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+# Before anything imports rclpy: localhost-only discovery and a domain of this test session.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', str(101 + os.getpid() % 100))
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIOS = REPO / 'config' / 'scenarios'
+
+
+@pytest.fixture
+def scenario_path() -> Path:
+    return SCENARIOS / 'paper_static.yaml'
+
+
+_domain_counter = [0]
+
+
+@pytest.fixture
+def domain_id() -> int:
+    """A ROS_DOMAIN_ID for one test's processes, distinct from the session's and other tests'."""
+    _domain_counter[0] += 1
+    return 1 + (os.getpid() + 7 * _domain_counter[0]) % 100
+
+
+def processes_mentioning(marker: str) -> list[int]:
+    """PIDs of live processes whose command line contains ``marker``."""
+    out = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+            state = (entry / 'stat').read_text().split()[2]
+        except OSError:
+            continue
+        if marker in cmdline and state != 'Z' and int(entry.name) != os.getpid():
+            out.append(int(entry.name))
+    return out
+
+
+@pytest.fixture
+def spawn() -> Iterator[list[subprocess.Popen]]:
+    """Processes a test starts; all are ended when it finishes, also when it fails."""
+    procs: list[subprocess.Popen] = []
+    yield procs
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    for proc in procs:
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

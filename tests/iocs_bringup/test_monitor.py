@@ -1,0 +1,53 @@
+import numpy as np
+import pytest
+
+from iocs_agent.formation import Formation, Phase, two_predecessor_graph
+from iocs_agent.law import ControlParams
+from iocs_agent.scenario import Arena
+from iocs_bringup.monitor import ConvergenceTracker
+
+DESIRED = np.array([[0.8, 0.9], [0.5, 0.6], [0.8, 0.3], [1.1, 0.6]])
+
+
+def tracker(phases=None, max_ticks=50):
+    f = Formation(4, two_predecessor_graph(4), phases or (Phase(0, DESIRED),))
+    return ConvergenceTracker(f, ControlParams(), 0.015, max_ticks, Arena(1.6, 1.2))
+
+
+def feed(t, tick, offset):
+    poses = np.hstack([DESIRED + offset, np.zeros((4, 1))])
+    for i in range(4):
+        t.on_pose(i, tick, poses[i])
+
+
+def test_first_tick_in_the_box_is_the_convergence_tick():
+    t = tracker()
+    feed(t, 0, 0.0)  # tick 0 never counts: the run has not moved yet
+    for tick in range(1, 5):
+        feed(t, tick, 0.1)
+    assert not t.done
+    feed(t, 5, 0.01)
+    assert t.done and t.converged_tick == 5
+    assert t.converged.position_error == pytest.approx(np.full(4, 0.01 * np.sqrt(2)))
+
+
+def test_incomplete_ticks_do_not_count():
+    t = tracker()
+    for i in range(3):
+        t.on_pose(i, 1, np.array([*DESIRED[i], 0.0]))
+    assert t.last is None and t.converged_tick is None
+
+
+def test_dynamic_goal_counts_from_the_last_switch():
+    t = tracker((Phase(0, DESIRED), Phase(10, DESIRED + 0.5)))
+    feed(t, 3, 0.0)
+    assert t.phase_ticks == {0: 3} and not t.done
+    feed(t, 12, 0.5)
+    assert t.converged_tick == 2
+
+
+def test_timeout_and_excursion():
+    t = tracker(max_ticks=5)
+    feed(t, 5, 1.0)
+    assert t.done and t.converged_tick is None
+    assert t.max_excursion > 0.0
