@@ -28,7 +28,7 @@ from iocs_agent import topics
 from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
 from iocs_agent.runtime import AgentCore, CommandOut, InputError
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
-from iocs_agent.spin import run_node
+from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
@@ -44,7 +44,7 @@ class AgentNode(Node):
             node_kwargs.setdefault('namespace', topics.agent_namespace(agent_id))
         if scenario_file is not None:
             overrides.append(Parameter('scenario_file', value=str(scenario_file)))
-        super().__init__('iocs_agent', parameter_overrides=overrides, **node_kwargs)
+        super().__init__('iocs_agent', parameter_overrides=overrides, **{**NODE_DEFAULTS, **node_kwargs})
         self.declare_parameter('agent_id', -1, ParameterDescriptor(description='this agent (0 is the leader)'))
         self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
         self.declare_parameter('stale_after', 0.25, ParameterDescriptor(
@@ -66,16 +66,20 @@ class AgentNode(Node):
         self._pending: CommandOut | None = None
         self._stopped = True
 
-        self.state_pub = self.create_publisher(AgentState, 'state', topics.publisher_qos(self.mode))
-        self.cmd_pub = self.create_publisher(Twist, 'cmd_vel', topics.command_qos(self.mode))
+        pub_events, sub_events = topics.no_pub_events(), topics.no_sub_events()
+        self.state_pub = self.create_publisher(AgentState, 'state', topics.publisher_qos(self.mode),
+                                               event_callbacks=pub_events)
+        self.cmd_pub = self.create_publisher(Twist, 'cmd_vel', topics.command_qos(self.mode),
+                                             event_callbacks=pub_events)
         sub_qos = topics.subscriber_qos(self.mode)
         for agent in [self.agent_id, *self.neighbours]:
-            self.create_subscription(PoseStamped, topics.pose_topic(agent),
-                                     lambda msg, a=agent: self._on_pose(a, msg), sub_qos)
+            self.create_subscription(PoseStamped, topics.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
+                                     sub_qos, event_callbacks=sub_events)
         for agent in self.neighbours:
-            self.create_subscription(AgentState, topics.state_topic(agent),
-                                     lambda msg, a=agent: self._on_state(a, msg), sub_qos)
-        self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS)
+            self.create_subscription(AgentState, topics.state_topic(agent), lambda msg, a=agent: self._on_state(a, msg),
+                                     sub_qos, event_callbacks=sub_events)
+        self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS,
+                                 event_callbacks=sub_events)
         if self.mode == 'lockstep':
             self._retry = self.create_timer(0.01, self._flush_command)
             self._retry.cancel()

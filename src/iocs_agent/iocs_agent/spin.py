@@ -10,6 +10,12 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+# Keyword defaults of the nodes that work every tick. Parameters are read once at start-up, and the
+# six parameter services per node sit in every wait of the executor: without them lock-step runs
+# about 15 % faster (bench/lockstep_speed.py: 81 -> 97 ticks/s). Pass start_parameter_services=True
+# to get them back (e.g. for `ros2 param` on an apt install).
+NODE_DEFAULTS: dict[str, object] = {'start_parameter_services': False}
+
 
 def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None) -> int:
     """Create the node with ``factory`` and spin it; a ``ValueError`` while creating it (bad config)

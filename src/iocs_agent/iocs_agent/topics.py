@@ -8,6 +8,7 @@ the sim or the camera), ``state`` (iocs_msgs/AgentState, to the neighbours), ``c
 
 from __future__ import annotations
 
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 GOAL_TOPIC = '/formation_goal'
@@ -72,3 +73,18 @@ GOAL_QOS = QoSProfile(
 )
 
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def no_sub_events() -> SubscriptionEventCallbacks:
+    """No QoS event handlers on a per-tick subscription.
+
+    rclpy adds two event waitables (incompatible QoS, incompatible type) to every subscription and
+    publisher by default, and the executor re-adds them to its wait set for every message: that
+    was most of an agent's CPU per tick. Every QoS in a run is chosen here, so they never fire.
+    """
+    return SubscriptionEventCallbacks(use_default_callbacks=False)
+
+
+def no_pub_events() -> PublisherEventCallbacks:
+    """No QoS event handlers on a per-tick publisher (see :func:`no_sub_events`)."""
+    return PublisherEventCallbacks(use_default_callbacks=False)

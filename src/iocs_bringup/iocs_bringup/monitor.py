@@ -66,11 +66,14 @@ class ConvergenceTracker:
         return self.formation.phases[-1].start_tick
 
     @property
-    def done(self) -> bool:
-        """Converged, or the last tick allowed has been seen."""
-        if self.converged_tick is not None:
-            return True
+    def out_of_ticks(self) -> bool:
+        """The last tick allowed has been seen."""
         return self.last is not None and self.last.tick >= self.last_start + self.max_ticks
+
+    @property
+    def done(self) -> bool:
+        """Converged, or out of ticks."""
+        return self.converged_tick is not None or self.out_of_ticks
 
     def on_pose(self, agent: int, tick: int, pose: FloatArray) -> Snapshot | None:
         """Add a pose; returns the snapshot when this completes a tick."""
@@ -121,11 +124,13 @@ class MonitorNode(Node):
         self.tracker = tracker
         self.goal_stamp_ns: int | None = None
         self.dt_ns = tracker.control.dt * 1e9
-        self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS)
+        self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS,
+                                 event_callbacks=topics.no_sub_events())
         qos = topics.subscriber_qos(mode) if mode == 'lockstep' else topics.publisher_qos(mode)
         qos.depth = 1000
         for i in range(tracker.formation.num_agents):
-            self.create_subscription(PoseStamped, topics.pose_topic(i), lambda m, i=i: self._on_pose(i, m), qos)
+            self.create_subscription(PoseStamped, topics.pose_topic(i), lambda m, i=i: self._on_pose(i, m), qos,
+                                     event_callbacks=topics.no_sub_events())
 
     def _on_goal(self, msg: FormationGoal) -> None:
         try:

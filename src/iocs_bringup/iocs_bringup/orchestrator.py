@@ -68,6 +68,8 @@ class RunResult:
     at_convergence: dict[str, Any] | None = None
     final: dict[str, Any] | None = None
     metres_per_pixel: float = 1.0
+    run_time: float = 0.0  # s from the start of tick 0 to the end
+    cpu_seconds: dict[str, float] = field(default_factory=dict)  # user + system CPU of each child
 
     @property
     def exit_code(self) -> int:
@@ -134,6 +136,14 @@ class _Child:
         except OSError:
             return ''
 
+    def cpu_seconds(self) -> float:
+        """User + system CPU time [s] used so far (0 once the process has gone)."""
+        try:
+            fields = Path(f'/proc/{self.proc.pid}/stat').read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            return 0.0
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
     def interrupt(self) -> None:
         if self.alive():
             self.proc.send_signal(signal.SIGINT)
@@ -178,6 +188,7 @@ def run(
     record: bool = True,
     seed: int | None = None,
     startup_timeout: float = 60.0,
+    stop_on_convergence: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run a scenario end to end and return its result.
@@ -191,6 +202,7 @@ def run(
         record: write a bag.
         seed: initial-pose seed, overriding the scenario's.
         startup_timeout: seconds to wait for every node to come up.
+        stop_on_convergence: stop at convergence (else run to ``run.max_ticks``, e.g. to benchmark).
         progress: called with a one-line status about once a second; default: stderr.
 
     Raises:
@@ -235,6 +247,8 @@ def run(
     monitor: MonitorNode | None = None
     started = time.monotonic()
     reason = 'error: not started'
+    ticking = None
+    cpu: dict[str, float] = {}
     previous_sigterm = _raise_on_sigterm()
     try:
         monitor = MonitorNode(tracker, mode, context=context)
@@ -246,12 +260,15 @@ def run(
         _wait_for_graph(monitor, executor, children, scenario.num_agents, list(record_topics) if record else [],
                         startup_timeout)
         _call_start(monitor, executor, children)
-        reason = _watch(monitor, executor, children, tracker, scenario, show)
+        ticking = time.monotonic()
+        reason = _watch(monitor, executor, children, tracker, scenario, show, stop_on_convergence)
     except KeyboardInterrupt:
         reason = 'interrupted'
     except RunError as exc:
         reason = f'error: {exc}'
     finally:
+        run_time = time.monotonic() - ticking if ticking is not None else 0.0
+        cpu = {c.name: c.cpu_seconds() for c in children}
         _stop_children(children)
         if monitor is not None:
             monitor.destroy_node()
@@ -274,6 +291,8 @@ def run(
         at_convergence=tracker.converged.as_dict() if tracker.converged else None,
         final=tracker.last.as_dict() if tracker.last else None,
         metres_per_pixel=scenario.metres_per_pixel,
+        run_time=run_time,
+        cpu_seconds=cpu,
     )
     (run_dir / 'summary.json').write_text(json.dumps(asdict(result), indent=2))
     return result
@@ -333,14 +352,14 @@ def _call_start(monitor: MonitorNode, executor: Any, children: list[_Child]) -> 
 
 
 def _watch(monitor: MonitorNode, executor: Any, children: list[_Child], tracker: ConvergenceTracker,
-           scenario: Scenario, show: Callable[[str], None]) -> str:
+           scenario: Scenario, show: Callable[[str], None], stop_on_convergence: bool) -> str:
     t0 = time.monotonic()
     next_report = t0 + 1.0
     while True:
         executor.spin_once(timeout_sec=0.02)
-        if tracker.done:
+        if tracker.done and (stop_on_convergence or tracker.out_of_ticks):
             show(_progress_line(scenario, tracker, time.monotonic() - t0))
-            return 'converged' if tracker.converged_tick is not None else 'max_ticks'
+            return 'converged' if stop_on_convergence and tracker.converged_tick is not None else 'max_ticks'
         _check_children(children)
         now = time.monotonic()
         if now - t0 > scenario.run.wall_timeout:

@@ -20,7 +20,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from iocs_agent.spin import run_node
+from iocs_agent import topics
+from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_bringup.bag import BagError, BagWriter, make_qos
 
 NODE_NAME = 'iocs_recorder'
@@ -48,7 +49,7 @@ class RecorderNode(Node):
     """Records topics to an MCAP bag."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
+        super().__init__(NODE_NAME, **{**NODE_DEFAULTS, **node_kwargs})
         self.declare_parameter('bag_path', '', ParameterDescriptor(description='bag directory to create'))
         self.declare_parameter('topics', [''], ParameterDescriptor(description='topic=package/msg/Type entries'))
         self.declare_parameter('flush_period', 0.5, ParameterDescriptor(description='seconds between flushes'))
@@ -87,7 +88,8 @@ class RecorderNode(Node):
             )
             self.bag.add_topic(topic, msgtype, [make_qos(reliable, latched, depth)])
             self._topic_subs[topic] = self.create_subscription(
-                message_class(msgtype), topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+                message_class(msgtype), topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True,
+                event_callbacks=topics.no_sub_events())
         if len(self._topic_subs) == len(self.wanted):
             self._poll.cancel()
 

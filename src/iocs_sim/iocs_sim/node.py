@@ -33,7 +33,7 @@ from iocs_agent import topics
 from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
 from iocs_agent.kinematics import integrate_unicycle, saturate_twist
 from iocs_agent.scenario import ScenarioError, load_scenario
-from iocs_agent.spin import run_node
+from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
 
 
@@ -44,7 +44,7 @@ class SimNode(Node):
         overrides = list(node_kwargs.pop('parameter_overrides', []))
         if scenario_file is not None:
             overrides.append(Parameter('scenario_file', value=str(scenario_file)))
-        super().__init__('iocs_sim', parameter_overrides=overrides, **node_kwargs)
+        super().__init__('iocs_sim', parameter_overrides=overrides, **{**NODE_DEFAULTS, **node_kwargs})
         self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
         self.declare_parameter('autostart', False, ParameterDescriptor(
             description='start without /sim/start once every agent is matched'))
@@ -71,12 +71,20 @@ class SimNode(Node):
         self.received = np.zeros(self.n, dtype=bool)  # lock-step: command of this tick is in
         self.command_time_ns = np.zeros(self.n, dtype=np.int64)  # free: arrival of the last command
 
-        self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos(self.mode))
-                          for i in range(self.n)]
-        self.goal_pub = self.create_publisher(FormationGoal, topics.GOAL_TOPIC, topics.GOAL_QOS)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK_TOPIC, topics.CLOCK_QOS)
-        self.cmd_subs = [self.create_subscription(Twist, topics.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
-                                                  topics.command_qos(self.mode)) for i in range(self.n)]
+        pub_events = topics.no_pub_events()
+        self.pose_pubs = [
+            self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos(self.mode),
+                                  event_callbacks=pub_events)
+            for i in range(self.n)
+        ]
+        self.goal_pub = self.create_publisher(FormationGoal, topics.GOAL_TOPIC, topics.GOAL_QOS,
+                                              event_callbacks=pub_events)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK_TOPIC, topics.CLOCK_QOS, event_callbacks=pub_events)
+        self.cmd_subs = [
+            self.create_subscription(Twist, topics.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
+                                     topics.command_qos(self.mode), event_callbacks=topics.no_sub_events())
+            for i in range(self.n)
+        ]
         self.create_service(Trigger, topics.START_SERVICE, self._on_start)
         self._start_timer = self.create_timer(0.01, self._try_start)
         self._free_timer = None

@@ -1,0 +1,63 @@
+"""The agent node with real rclpy: what it listens to, and several agents sharing one process."""
+
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from iocs_agent.formation import in_box
+from iocs_agent.node import AgentNode
+from iocs_agent.scenario import ScenarioError
+from iocs_sim.node import SimNode
+
+
+@pytest.fixture
+def context(domain_id):
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def test_agent_subscribes_only_to_itself_its_neighbours_and_the_goal(scenario_path, context):
+    node = AgentNode(3, str(scenario_path), context=context)
+    try:
+        topics = sorted(name for name, _ in node.get_subscriber_names_and_types_by_node('iocs_agent', '/agent_3'))
+        assert topics == ['/agent_1/pose', '/agent_1/state', '/agent_2/pose', '/agent_2/state', '/agent_3/pose',
+                          '/formation_goal']
+        published = sorted(name for name, _ in node.get_publisher_names_and_types_by_node('iocs_agent', '/agent_3'))
+        assert '/agent_3/cmd_vel' in published and '/agent_3/state' in published
+        assert not any(t.startswith('/agent_0') for t in topics)  # agent 3 does not observe the leader
+    finally:
+        node.destroy_node()
+
+
+def test_unknown_agent_id_is_a_clear_error(scenario_path, context):
+    with pytest.raises(ScenarioError, match='agent_id 7'):
+        AgentNode(7, str(scenario_path), context=context)
+
+
+def test_sim_and_four_agents_in_one_process_converge(scenario_path, context):
+    sim = SimNode(str(scenario_path), context=context, parameter_overrides=[Parameter('autostart', value=True)])
+    agents = [AgentNode(i, str(scenario_path), context=context) for i in range(4)]
+    executor = SingleThreadedExecutor(context=context)
+    for node in [sim, *agents]:
+        executor.add_node(node)
+    desired = sim.scenario.formation.desired_at(0)
+    box = sim.scenario.run.convergence_box
+    converged_at = None
+    deadline = time.monotonic() + 120
+    try:
+        while converged_at is None and time.monotonic() < deadline and sim.tick < 400:
+            executor.spin_once(timeout_sec=0.05)
+            if sim.tick > 0 and in_box(sim.poses[:, :2], desired, box):
+                converged_at = sim.tick
+    finally:
+        for node in [sim, *agents]:
+            node.destroy_node()
+    assert converged_at is not None and converged_at <= 300
+    assert all(a.core.stepped_tick >= converged_at - 1 for a in agents)
+    assert np.all(np.isfinite(sim.poses))
