@@ -11,18 +11,32 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 
+_TWO_PI = 2.0 * np.pi
+
+
 def wrap_angle(angle: ArrayLike) -> FloatArray:
-    """Wrap an angle [rad] to [-pi, pi)."""
-    return np.mod(np.asarray(angle, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
+    """Wrap an angle [rad] to [-pi, pi) (up to rounding at the ends)."""
+    angle = np.asarray(angle, dtype=float)
+    # floor is several times faster than np.mod on arrays, and gives the same values here.
+    return angle - _TWO_PI * np.floor((angle + np.pi) * (1.0 / _TWO_PI))
 
 
 def rotate(angle: ArrayLike, vector: ArrayLike) -> FloatArray:
     """Rotate ``vector`` (..., 2) counter-clockwise by ``angle`` [rad] (...): ``R(angle) @ vector``."""
     angle = np.asarray(angle, dtype=float)
+    return rotate_by(np.cos(angle), np.sin(angle), vector)
+
+
+def rotate_by(cos: FloatArray, sin: FloatArray, vector: ArrayLike) -> FloatArray:
+    """:func:`rotate` with the angle's cosine and sine given (reuse them when rotating often)."""
     vector = np.asarray(vector, dtype=float)
-    c, s = np.cos(angle), np.sin(angle)
     x, y = vector[..., 0], vector[..., 1]
-    return np.stack((c * x - s * y, s * x + c * y), axis=-1)
+    out = np.empty(np.broadcast_shapes(np.shape(cos) + (2,), vector.shape))
+    np.multiply(cos, x, out=out[..., 0])
+    out[..., 0] -= sin * y
+    np.multiply(sin, x, out=out[..., 1])
+    out[..., 1] += cos * y
+    return out
 
 
 def unit_vector(angle: ArrayLike) -> FloatArray:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,7 +80,7 @@ class ControlParams:
         dt: control period [s].
         gains: Table 1 gains.
         update_step: lambda, the distance the candidate target must move before the held target is
-            updated [m].
+            updated [m]; the batch simulator may give an array that broadcasts over its rounds.
         iocs: apply the orientation correction; ``False`` runs the HSCL in the body frame (psi = 0).
         strategy: NCS (the paper) or NID (baseline).
         reference: faithful or clipped eq. 21.
@@ -94,7 +93,7 @@ class ControlParams:
 
     dt: float = 0.02
     gains: Gains = field(default_factory=Gains)
-    update_step: float = 0.0025
+    update_step: float | FloatArray = 0.0025
     iocs: bool = True
     strategy: Strategy = Strategy.NCS
     reference: Reference = Reference.FAITHFUL
@@ -142,9 +141,14 @@ class ControllerState:
     last_pose: FloatArray
 
 
-def _require_positive(name: str, value: float, allow_zero: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
-    if not ok:
+def _require_positive(name: str, value: float | NDArray[np.float64], allow_zero: bool = False) -> None:
+    """``value`` (a number, or an array of per-round values) must be finite and positive."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        array = np.array(np.nan)
+    ok = bool(np.all(np.isfinite(array)) and np.all(array >= 0 if allow_zero else array > 0)) and array.size > 0
+    if not ok or isinstance(value, bool):
         what = 'non-negative' if allow_zero else 'positive'
         raise ValueError(f'{name} must be a {what} finite number, got {value!r}')
 

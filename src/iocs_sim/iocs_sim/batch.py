@@ -4,19 +4,27 @@ No ROS. Each tick does for all rounds and agents what every agent node does for 
 neighbours (:func:`iocs_agent.law.relative_measurements`), exchange estimates and psi, call
 :func:`iocs_agent.law.observe` and :func:`iocs_agent.law.step`, and the robots move by
 :func:`iocs_agent.kinematics.integrate_unicycle`. Arrays are ``(rounds, N, ...)``.
+
+Rounds can be grouped in consecutive blocks (``group_size``), e.g. the eight lambdas of one initial
+condition: a block leaves the simulation once all its rounds have converged, and with
+``compare_to_first`` each round's angular velocity and heading are compared, tick by tick, with the
+first round of its block until it converges (the lambda sweep's CMAE).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from iocs_agent.formation import Formation, in_box
+from iocs_agent.geometry import wrap_angle
 from iocs_agent.kinematics import WheelLimits, integrate_unicycle, saturate_twist
 from iocs_agent.law import (
+    ControllerState,
     ControlParams,
     controlled_point,
     initial_state,
@@ -25,41 +33,71 @@ from iocs_agent.law import (
     relative_measurements,
     step,
 )
+from iocs_agent.scenario import Arena
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 
 @dataclass(frozen=True)
 class BatchResult:
-    """Outcome of a batch run.
+    """Outcome of a batch run (SI units; ticks of ``params.dt``).
 
     Attributes:
-        converged_tick: per round, the first tick (counted from the last phase's start, >= 1) at which
-            every controlled point is in its box; -1 if never (rounds,).
-        final_poses: poses after the last simulated tick (rounds, N, 3).
-        ticks: number of ticks simulated.
-        poses: every pose (ticks + 1, rounds, N, 3) if recorded, else ``None``.
-        commands: every command (ticks, rounds, N, 2) as ``(v, omega)`` if recorded, else ``None``.
+        converged_tick: first tick, counted from the last phase's start (>= 1), at which every
+            controlled point is in its box; -1 if never (rounds,).
+        phase_ticks: the same for every phase, counted from that phase's start (rounds, phases).
+        ticks: ticks simulated per round (its block left, or the end) (rounds,).
+        final_poses: poses at the last simulated tick (rounds, N, 3), headings unwrapped.
+        converged_poses: poses at the convergence tick, NaN if never (rounds, N, 3).
+        turning: sum of |omega| dt until convergence (or the end) (rounds, N) [rad].
+        excursion: largest distance of any robot outside the arena (rounds,) [m] (0 without arena).
+        omega_difference: with ``compare_to_first``, sum of |omega - omega_first| dt until
+            convergence (rounds, N) [rad]; else None.
+        heading_difference: the same for |wrap(theta - theta_first)| dt (rounds, N) [rad s].
+        poses: every pose (ticks + 1, rounds, N, 3) if recorded, else None.
+        commands: every command (ticks, rounds, N, 2) as (v, omega) if recorded, else None.
     """
 
-    converged_tick: NDArray[np.int64]
+    converged_tick: IntArray
+    phase_ticks: IntArray
+    ticks: IntArray
     final_poses: FloatArray
-    ticks: int
+    converged_poses: FloatArray
+    turning: FloatArray
+    excursion: FloatArray
+    omega_difference: FloatArray | None = None
+    heading_difference: FloatArray | None = None
     poses: FloatArray | None = None
     commands: FloatArray | None = None
+
+
+def outside_distance(points: FloatArray, arena: Arena) -> FloatArray:
+    """Distance [m] of points (..., 2) outside ``[0, width] x [0, height]`` (0 inside)."""
+    dx = np.maximum(np.maximum(-points[..., 0], points[..., 0] - arena.width), 0.0)
+    dy = np.maximum(np.maximum(-points[..., 1], points[..., 1] - arena.height), 0.0)
+    return np.hypot(dx, dy)
+
+
+def _take_state(state: ControllerState, keep: IntArray) -> ControllerState:
+    return ControllerState(**{f.name: getattr(state, f.name)[keep] for f in dataclasses.fields(state)})
 
 
 def simulate(
     params: ControlParams,
     formation: Formation,
-    initial_poses: FloatArray,
+    initial_poses: ArrayLike,
     max_ticks: int,
     convergence_box: float,
     *,
     robot_limits: WheelLimits | None = None,
+    update_step: ArrayLike | None = None,
+    group_size: int = 1,
+    compare_to_first: bool = False,
+    arena: Arena | None = None,
     stop_when_converged: bool = True,
     record: bool = False,
-    on_tick: Callable[[int], None] | None = None,
+    on_tick: Callable[[int, int], None] | None = None,
 ) -> BatchResult:
     """Simulate rounds of one formation in lock-step.
 
@@ -70,57 +108,119 @@ def simulate(
         max_ticks: ticks to simulate after the last phase starts.
         convergence_box: half width of the per-axis convergence box [m].
         robot_limits: wheel saturation applied by the simulated robots, if any.
-        stop_when_converged: end early once every round has converged.
-        record: keep every pose and command.
-        on_tick: called with the tick number after each tick (progress reporting).
+        update_step: per-round lambda (rounds,) [m], overriding ``params.update_step``.
+        group_size: rounds leave in consecutive blocks of this size, once all have converged.
+        compare_to_first: accumulate the differences to the first round of each block.
+        arena: measure excursions outside it.
+        stop_when_converged: let converged blocks leave (else every round runs to the end).
+        record: keep every pose and command (every round runs to the end).
+        on_tick: called with ``(tick, active rounds)`` after each tick (progress reporting).
     """
-    poses = np.asarray(initial_poses, dtype=float)
+    poses = np.array(initial_poses, dtype=float)
     if poses.ndim == 2:
         poses = poses[None]
     rounds, n = poses.shape[:2]
+    if poses.shape[2:] != (3,):
+        raise ValueError(f'initial_poses must be (rounds, N, 3), got {poses.shape}')
     if n != formation.num_agents:
         raise ValueError(f'initial_poses has {n} agents, the formation {formation.num_agents}')
     if not np.all(np.isfinite(poses)):
         raise ValueError('initial_poses must be finite')
+    if group_size < 1 or rounds % group_size:
+        raise ValueError(f'group_size {group_size} must divide the number of rounds {rounds}')
+    lam = None
+    if update_step is not None:
+        lam = np.broadcast_to(np.asarray(update_step, dtype=float), (rounds,)).copy()
+        params = dataclasses.replace(params, update_step=lam[:, None])
+    retire = stop_when_converged and not record
+
     index, mask = formation.neighbour_table()
-    leader = np.zeros((rounds, n), dtype=bool)
-    leader[:, 0] = True
-    mask_b = np.broadcast_to(mask, (rounds,) + mask.shape)
     last_start = formation.phases[-1].start_tick
     total = last_start + max_ticks
+    dt = params.dt
+    n_phases = len(formation.phases)
+    phase_of_tick = [formation.phase_at(t) for t in range(total + 1)]
+    desired = [np.asarray(p.desired, dtype=float) for p in formation.phases]
+
     converged = np.full(rounds, -1, dtype=np.int64)
+    phase_ticks = np.full((rounds, n_phases), -1, dtype=np.int64)
+    ticks = np.zeros(rounds, dtype=np.int64)
+    final_poses = poses.copy()
+    converged_poses = np.full(poses.shape, np.nan)
+    turning = np.zeros((rounds, n))
+    excursion = np.zeros(rounds)
+    omega_diff = np.zeros((rounds, n)) if compare_to_first else None
+    heading_diff = np.zeros((rounds, n)) if compare_to_first else None
     history = [poses.copy()] if record else None
     commands = [] if record else None
 
+    active = np.arange(rounds)
+    leader = np.zeros((rounds, n), dtype=bool)
+    leader[:, 0] = True
     state = initial_state(params, poses, leader)
-    tick = 0
+    mask_b = np.broadcast_to(mask, (rounds,) + mask.shape)
     for tick in range(total):
         if tick > 0:
             state = observe(params, state, poses)
-        z, eta = relative_measurements(poses, poses[:, index])
-        estimates = state.position_estimate[:, index]
-        psi = published_psi(params, state)[:, index]
-        desired = formation.desired_at(tick)
-        state, v, omega = step(params, state, z, eta, estimates, psi, mask_b, desired)
+        z, eta = relative_measurements(poses, np.take(poses, index, axis=1))
+        estimates = np.take(state.position_estimate, index, axis=1)
+        psi = np.take(published_psi(params, state), index, axis=1)
+        state, v, omega = step(params, state, z, eta, estimates, psi, mask_b, desired[phase_of_tick[tick]])
         if robot_limits is not None:
             v, omega = saturate_twist(v, omega, robot_limits)
-        poses = integrate_unicycle(poses, v, omega, params.dt)
+        running = (converged[active] < 0)[:, None]
+        turning[active] += np.where(running, np.abs(omega) * dt, 0.0)
+        if compare_to_first:
+            blocks = omega.reshape(-1, group_size, n)
+            omega_diff[active] += np.where(running, np.abs(blocks - blocks[:, :1]).reshape(-1, n) * dt, 0.0)
+            theta = poses[..., 2].reshape(-1, group_size, n)
+            heading_diff[active] += np.where(
+                running, np.abs(wrap_angle(theta - theta[:, :1])).reshape(-1, n) * dt, 0.0)
+        poses = integrate_unicycle(poses, v, omega, dt)
         if record:
             history.append(poses.copy())
             commands.append(np.stack((v, omega), axis=-1))
         done = tick + 1
-        if done > last_start:
-            hit = in_box(controlled_point(params, poses), formation.desired_at(done), convergence_box)
-            newly = hit & (converged < 0)
-            converged[newly] = done - last_start
+        ticks[active] = done
+        if arena is not None:
+            excursion[active] = np.maximum(excursion[active], outside_distance(poses[..., :2], arena).max(axis=-1))
+        phase = phase_of_tick[done]
+        start = formation.phases[phase].start_tick
+        if done > start:
+            hit = in_box(controlled_point(params, poses), desired[phase], convergence_box)
+            first = hit & (phase_ticks[active, phase] < 0)
+            phase_ticks[active[first], phase] = done - start
+            if phase == n_phases - 1:
+                newly = active[first]
+                converged[newly] = done - start
+                converged_poses[newly] = poses[first]
         if on_tick is not None:
-            on_tick(done)
-        if stop_when_converged and np.all(converged >= 0):
-            break
+            on_tick(done, len(active))
+        if retire:
+            finished = (converged[active] >= 0).reshape(-1, group_size).all(axis=1)
+            if finished.all():
+                break
+            if finished.mean() > 0.1 or (finished.any() and len(active) <= 64 * group_size):
+                leave = np.repeat(finished, group_size)
+                final_poses[active[leave]] = poses[leave]
+                keep = np.flatnonzero(~leave)
+                active = active[keep]
+                poses = poses[keep]
+                state = _take_state(state, keep)
+                mask_b = mask_b[keep]
+                if lam is not None:
+                    params = dataclasses.replace(params, update_step=lam[active][:, None])
+    final_poses[active] = poses
     return BatchResult(
         converged_tick=converged,
-        final_poses=poses,
-        ticks=tick + 1,
+        phase_ticks=phase_ticks,
+        ticks=ticks,
+        final_poses=final_poses,
+        converged_poses=converged_poses,
+        turning=turning,
+        excursion=excursion,
+        omega_difference=omega_diff,
+        heading_difference=heading_diff,
         poses=np.stack(history) if record else None,
         commands=np.stack(commands) if record else None,
     )
