@@ -2,6 +2,7 @@
 
     iocs run SCENARIO [--mode free] [--set control.iocs=false] [--seed 3] [--output runs]
     iocs check SCENARIO        validate a scenario and print it in SI units
+    iocs reproduce [--quick]   the paper's experiments: report.md, report.json, figures
 
 SCENARIO is a YAML path or the name of a file in config/scenarios (``paper_static``). Exit codes of
 ``run``: 0 converged, 1 not converged, 2 bad scenario or a failed process, 130 interrupted.
@@ -95,11 +96,21 @@ def main(argv: list[str] | None = None) -> int:
                        help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
     p_run.add_argument('--no-record', action='store_true', help='do not write a bag')
     p_run.add_argument('--json', action='store_true', help='print the summary as JSON')
+    p_rep = sub.add_parser('reproduce', help="run the paper's experiments, write a report and figures")
+    p_rep.add_argument('--output', default='reproduce', help='report directory (default: reproduce)')
+    p_rep.add_argument('--quick', action='store_true', help='small sizes (seconds), for tests and a first look')
+    p_rep.add_argument('--workers', type=int, default=2, help='processes for the lambda sweep (default 2)')
+    p_rep.add_argument('--rounds-c', type=int, help='rounds per N and lambda in the sweep (default 1000)')
     p_check = sub.add_parser('check', help='validate a scenario and print it in SI units')
     p_check.add_argument('scenario')
     p_check.add_argument('--set', dest='overrides', action='append', default=[])
     args = parser.parse_args(argv)
 
+    if args.command == 'reproduce':
+        from iocs_sim.report import reproduce
+        reproduce(args.output, config_dir(), quick=args.quick, workers=args.workers, rounds_c=args.rounds_c,
+                  show=lambda line: print(line))
+        return 0
     path = resolve_scenario(args.scenario)
     overrides = list(args.overrides)
     if getattr(args, 'mode', None):

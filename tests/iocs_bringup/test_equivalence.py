@@ -1,0 +1,44 @@
+"""Lock-step equivalence: the distributed system (agent processes + sim over DDS) and the batch
+simulator, from the same initial poses, give the same trajectories to <= 1e-9 m at every tick."""
+
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+
+from iocs_agent.scenario import load_scenario
+from iocs_bringup.orchestrator import run
+from iocs_sim.batch import simulate
+
+TICKS = 400
+
+
+def bag_positions(bag: Path, n: int, dt: float) -> dict[tuple[int, int], np.ndarray]:
+    out = {}
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith('/pose')]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            agent = int(conn.topic.split('/')[1].removeprefix('agent_'))
+            tick = round((msg.header.stamp.sec * 1e9 + msg.header.stamp.nanosec) / (dt * 1e9))
+            out[(tick, agent)] = np.array([msg.pose.position.x, msg.pose.position.y])
+    return out
+
+
+def test_distributed_lockstep_equals_batch(scenario_path, tmp_path, domain_id):
+    result = run(scenario_path, [f'run.max_ticks={TICKS}', 'initial.seed=11'], output_dir=tmp_path,
+                 domain_id=domain_id, stop_on_convergence=False, progress=lambda _line: None)
+    assert result.reason == 'max_ticks', result.reason
+    sc = load_scenario(Path(result.run_dir) / 'scenario.yaml')
+    recorded = bag_positions(Path(result.bag_path), sc.num_agents, sc.control.dt)
+    batch = simulate(sc.control, sc.formation, sc.initial.draw(sc.num_agents), TICKS, sc.run.convergence_box,
+                     record=True)
+    ticks = sorted({k for k, _ in recorded})
+    assert ticks[0] == 0 and ticks[-1] == TICKS and len(ticks) == TICKS + 1
+    worst = 0.0
+    for k in ticks:
+        for i in range(sc.num_agents):
+            worst = max(worst, float(np.hypot(*(recorded[(k, i)] - batch.poses[k, 0, i, :2]))))
+    assert worst <= 1e-9, f'largest difference {worst:.3g} m'
+    # The run did something: the robots moved and converged.
+    assert result.converged

@@ -1,0 +1,51 @@
+"""`iocs reproduce --quick` end to end: report, JSON and figures from the same numbers."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.fixture(scope='module')
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp('reproduce')
+    proc = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'reproduce', '--quick', '--output', str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out
+
+
+def test_report_figures_and_json_are_written(report):
+    for name in ('report.md', 'report.json', 'fig_a_trajectories.png', 'fig_a_success.png', 'fig_b_dynamic.png',
+                 'fig_c_cmae.png', 'fig_c_steps.png', 'fig_c_cmae_aligned.png', 'fig_nid.png'):
+        path = report / name
+        assert path.is_file() and path.stat().st_size > 1000, name
+        if name.endswith('.png'):
+            assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_claims_table_comes_from_the_numbers(report):
+    data = json.loads((report / 'report.json').read_text())
+    md = (report / 'report.md').read_text()
+    claims = data['claims']
+    assert len(claims) >= 8
+    for row in claims:
+        assert row['verdict'] in ('agrees', 'disagrees', 'partly')
+        assert f'**{row["verdict"]}**' in md and row['claim'] in md
+    a = data['A']
+    assert a['no_iocs']['success_ever'] == 0.0
+    assert a['iocs']['success_300'] >= 0.9
+    without = next(r for r in claims if r['claim'].startswith('Without IOCS'))
+    assert without['verdict'] == 'agrees'
+    assert f'{100 * a["iocs"]["success_300"]:.0f} % by tick 300' in md
+    assert data['config']['seed_a'] == 1 and data['quick'] is True
+
+
+def test_sweep_holds_every_lambda_for_every_n(report):
+    data = json.loads((report / 'report.json').read_text())
+    per_n = data['C']['per_n']
+    assert sorted(per_n) == ['3', '4', '5', '6']
+    for row in per_n.values():
+        assert len(row['steps_median']) == 8
+        assert row['cmae_median'][0] == 0.0  # lambda = 0.25 against itself
