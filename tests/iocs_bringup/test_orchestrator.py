@@ -41,9 +41,9 @@ def test_lockstep_run_converges_records_and_stays_on_this_machine(scenario_path,
     counts = read_counts(Path(result.bag_path))
     assert set(counts) == set(recorded_topics(4, 'lockstep'))
     for topic, count in counts.items():
-        if topic != '/formation_goal':
+        if topic not in ('/formation_goal', '/iocs/scenario'):
             assert count >= result.converged_tick, topic
-    assert counts['/formation_goal'] == 1
+    assert counts['/formation_goal'] == 1 and counts['/iocs/scenario'] == 1
     assert processes_mentioning(result.run_dir) == []
     # DDS really ran over loopback, and nothing of it left through the external interfaces.
     assert loopback.rtps > 0

@@ -418,14 +418,28 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     return parse_scenario(raw, source=str(path), base=path.parent)
 
 
-def write_resolved(scenario: Scenario, path: str | Path) -> Path:
-    """Write the scenario's raw mapping, with includes inlined, so that a run dir is self-contained."""
+def resolved_yaml(scenario: Scenario) -> str:
+    """The scenario's YAML with included files inlined: self-contained, loadable without its folder."""
     raw = copy.deepcopy(dict(scenario.raw))
     base = scenario.source.parent if scenario.source else None
     reader = _Reader(str(scenario.source))
     for key in ('gains', 'robot', 'graph'):
         if isinstance(raw.get(key), str) and raw[key] != 'two_predecessor':
             raw[key] = _include(raw[key], base, reader, key)
+    return yaml.safe_dump(raw, sort_keys=False)
+
+
+def write_resolved(scenario: Scenario, path: str | Path) -> Path:
+    """Write :func:`resolved_yaml` to ``path``, so that a run directory is self-contained."""
     path = Path(path)
-    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    path.write_text(resolved_yaml(scenario))
     return path
+
+
+def scenario_from_yaml(text: str, source: str = '<scenario>') -> Scenario:
+    """Parse a self-contained scenario (e.g. the copy recorded in a bag). Raises ScenarioError."""
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f'{source}: not valid YAML: {exc}') from None
+    return parse_scenario(raw, source=source)

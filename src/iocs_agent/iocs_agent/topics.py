@@ -3,7 +3,8 @@
 Per agent i, in namespace ``/agent_<i>``: ``pose`` (geometry_msgs/PoseStamped, world frame, from
 the sim or the camera), ``state`` (iocs_msgs/AgentState, to the neighbours), ``cmd_vel``
 (geometry_msgs/Twist, to the robot). Global: ``/formation_goal`` (iocs_msgs/FormationGoal, latched),
-``/clock`` in lock-step runs, and the sim's ``/sim/start`` service (std_srvs/Trigger).
+``/clock`` in lock-step runs, ``/iocs/scenario`` (std_msgs/String, latched: the resolved scenario,
+so that a bag is self-contained), and the sim's ``/sim/start`` service (std_srvs/Trigger).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 GOAL_TOPIC = '/formation_goal'
+SCENARIO_TOPIC = '/iocs/scenario'  # std_msgs/String, latched: the run's resolved scenario YAML
 CLOCK_TOPIC = '/clock'
 START_SERVICE = '/sim/start'
 WORLD_FRAME = 'world'

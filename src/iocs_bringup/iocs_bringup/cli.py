@@ -3,6 +3,9 @@
     iocs run SCENARIO [--mode free] [--set control.iocs=false] [--seed 3] [--output runs]
     iocs check SCENARIO        validate a scenario and print it in SI units
     iocs reproduce [--quick]   the paper's experiments: report.md, report.json, figures
+    iocs analyze BAG           metrics, figures and an animation of a recorded run
+    iocs compare BAG BAG...    runs side by side, CMAE against the first
+    iocs replay BAG            republish a recording with its timing (--rate, --start, --loop, --topics)
 
 SCENARIO is a YAML path or the name of a file in config/scenarios (``paper_static``). Exit codes of
 ``run``: 0 converged, 1 not converged, 2 bad scenario or a failed process, 130 interrupted.
@@ -80,6 +83,57 @@ def _describe(scenario: Scenario) -> str:
     }, indent=2, default=str)
 
 
+def _analyze(args: argparse.Namespace) -> int:
+    from iocs_bringup.analysis import analyze, summary_markdown, write_json
+    from iocs_bringup.bagread import extract_run, read_bag
+    from iocs_bringup.plots import animation, figures
+
+    bag = Path(args.bag)
+    out = Path(args.output) if args.output else (bag if bag.is_dir() else bag.parent).parent / 'analysis'
+    out.mkdir(parents=True, exist_ok=True)
+    result = analyze(extract_run(read_bag(bag)))
+    write_json(out / 'summary.json', result.summary)
+    (out / 'summary.md').write_text(summary_markdown(result))
+    names = figures(result, out)
+    if not args.no_animation:
+        names.append(animation(result, out / 'animation.gif').name)
+    s = result.summary
+    if s['note']:
+        print(s['note'])
+    verdict = f'converged at tick {s["converged_tick"]}' if s['converged'] else 'not converged'
+    print(f'{s["scenario"] or bag}: {verdict} ({s["ticks_recorded"]} ticks recorded)')
+    print(f'wrote {out}/summary.md, summary.json, ' + ', '.join(names))
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from iocs_bringup.analysis import analyze, compare, compare_markdown, write_json
+    from iocs_bringup.bagread import extract_run, read_bag
+
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    result = compare([analyze(extract_run(read_bag(b))) for b in args.bags])
+    write_json(out / 'compare.json', result)
+    text = compare_markdown(result)
+    (out / 'compare.md').write_text(text)
+    print(text)
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from iocs_bringup import replay
+
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if args.domain_id is not None:
+        os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
+    ros = ['--ros-args', '-p', f'bag:={args.bag}', '-p', f'rate:={args.rate}', '-p', f'start_offset:={args.start}',
+           '-p', f'loop:={str(args.loop).lower()}', '-p', f'clock:={str(not args.no_clock).lower()}',
+           '-p', f'delay:={args.delay}']
+    if args.topics:
+        ros += ['-p', 'topics:=[' + ','.join(args.topics) + ']']
+    return replay.main(ros)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='iocs', description='IOCS formation control on ROS 2.')
     sub = parser.add_subparsers(dest='command', required=True)
@@ -101,11 +155,36 @@ def main(argv: list[str] | None = None) -> int:
     p_rep.add_argument('--quick', action='store_true', help='small sizes (seconds), for tests and a first look')
     p_rep.add_argument('--workers', type=int, default=2, help='processes for the lambda sweep (default 2)')
     p_rep.add_argument('--rounds-c', type=int, help='rounds per N and lambda in the sweep (default 1000)')
+    p_an = sub.add_parser('analyze', help='metrics, figures and an animation of a recorded run')
+    p_an.add_argument('bag', help='bag directory (or its .mcap file)')
+    p_an.add_argument('--output', help='where to write (default: <run dir>/analysis)')
+    p_an.add_argument('--no-animation', action='store_true', help='skip the GIF')
+    p_cmp = sub.add_parser('compare', help='metrics of several runs side by side, CMAE against the first')
+    p_cmp.add_argument('bags', nargs='+')
+    p_cmp.add_argument('--output', default='compare', help='where to write (default: compare)')
+    p_rp = sub.add_parser('replay', help='republish a recorded run into ROS with its timing')
+    p_rp.add_argument('bag')
+    p_rp.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1.0)')
+    p_rp.add_argument('--start', type=float, default=0.0, help='seconds of the recording to skip')
+    p_rp.add_argument('--loop', action='store_true')
+    p_rp.add_argument('--topics', nargs='+', default=[], help='only these topics')
+    p_rp.add_argument('--no-clock', action='store_true', help='do not publish /clock')
+    p_rp.add_argument('--delay', type=float, default=0.5, help='seconds before playing (default 0.5)')
+    p_rp.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
     p_check = sub.add_parser('check', help='validate a scenario and print it in SI units')
     p_check.add_argument('scenario')
     p_check.add_argument('--set', dest='overrides', action='append', default=[])
     args = parser.parse_args(argv)
 
+    if args.command in ('analyze', 'compare'):
+        from iocs_bringup.bag import BagError
+        try:
+            return _analyze(args) if args.command == 'analyze' else _compare(args)
+        except BagError as exc:
+            print(f'iocs: {exc}', file=sys.stderr)
+            return EXIT_ERROR
+    if args.command == 'replay':
+        return _replay(args)
     if args.command == 'reproduce':
         from iocs_sim.report import reproduce
         reproduce(args.output, config_dir(), quick=args.quick, workers=args.workers, rounds_c=args.rounds_c,

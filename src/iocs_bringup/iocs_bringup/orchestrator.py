@@ -82,7 +82,7 @@ class RunResult:
 
 def recorded_topics(num_agents: int, mode: str) -> dict[str, str]:
     """Topic -> type of everything a run records."""
-    out = {topics.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal'}
+    out = {topics.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', topics.SCENARIO_TOPIC: 'std_msgs/msg/String'}
     if mode == 'lockstep':
         out[topics.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
     for i in range(num_agents):

@@ -27,12 +27,13 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from iocs_agent import topics
 from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
 from iocs_agent.kinematics import integrate_unicycle, saturate_twist
-from iocs_agent.scenario import ScenarioError, load_scenario
+from iocs_agent.scenario import ScenarioError, load_scenario, resolved_yaml
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
 
@@ -80,6 +81,9 @@ class SimNode(Node):
         self.goal_pub = self.create_publisher(FormationGoal, topics.GOAL_TOPIC, topics.GOAL_QOS,
                                               event_callbacks=pub_events)
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK_TOPIC, topics.CLOCK_QOS, event_callbacks=pub_events)
+        self.scenario_pub = self.create_publisher(String, topics.SCENARIO_TOPIC, topics.GOAL_QOS,
+                                                  event_callbacks=pub_events)
+        self.scenario_pub.publish(String(data=resolved_yaml(sc)))
         self.cmd_subs = [
             self.create_subscription(Twist, topics.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
                                      topics.command_qos(self.mode), event_callbacks=topics.no_sub_events())

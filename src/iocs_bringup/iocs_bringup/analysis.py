@@ -1,0 +1,208 @@
+"""Metrics of recorded runs (``iocs analyze``, ``iocs compare``), from :class:`RunData` arrays.
+
+Convergence is decided by the same :class:`ConvergenceTracker` as the orchestrator's, so that the
+analysis of a bag reports the tick that the run's summary printed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from iocs_agent.formation import position_errors
+from iocs_agent.geometry import rotate, wrap_angle
+from iocs_agent.law import ControlParams, controlled_point
+from iocs_agent.units import m_to_px
+from iocs_bringup.bagread import RunData
+from iocs_bringup.monitor import ConvergenceTracker
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_BOX = 0.015  # m: 6 px at 0.0025 m/px, when the bag carries no scenario
+
+
+@dataclass
+class Analysis:
+    """The metrics of one run; ``summary`` is what summary.json holds."""
+
+    run: RunData
+    summary: dict[str, Any]
+    position_error: FloatArray  # (T, N) m, controlled point to desired
+    heading_error: FloatArray  # (T, N) rad
+    intermediate_world: FloatArray  # (T, N, 2) virtual points in the world frame
+    intermediate_heading: FloatArray  # (T, N) theta - psi, unwrapped
+
+
+def _stats(values: FloatArray) -> dict[str, float]:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return {}
+    return {'p50': float(np.percentile(values, 50)), 'p95': float(np.percentile(values, 95)),
+            'p99': float(np.percentile(values, 99)), 'max': float(values.max()), 'n': int(len(values))}
+
+
+def topic_statistics(run: RunData) -> dict[str, dict[str, float]]:
+    """Per topic: message count, mean rate and the longest gap between arrivals [s]."""
+    times: dict[str, list[int]] = {}
+    for topic, t, _ in run.contents.messages:
+        times.setdefault(topic, []).append(t)
+    out = {}
+    for topic, ts in sorted(times.items()):
+        arr = np.array(ts, dtype=np.int64)
+        span = (arr[-1] - arr[0]) / 1e9 if len(arr) > 1 else 0.0
+        gaps = np.diff(arr) / 1e9 if len(arr) > 1 else np.zeros(0)
+        out[topic] = {'count': len(arr), 'rate_hz': (len(arr) - 1) / span if span > 0 else 0.0,
+                      'max_gap_s': float(gaps.max()) if len(gaps) else 0.0}
+    return out
+
+
+def analyze(run: RunData, box: float | None = None) -> Analysis:
+    """Compute every metric of a recorded run."""
+    sc = run.scenario
+    control = sc.control if sc else ControlParams(dt=run.dt)
+    box = box if box is not None else (sc.run.convergence_box if sc else DEFAULT_BOX)
+    mpp = sc.metres_per_pixel if sc else 1.0
+    n, ticks = run.num_agents, run.num_ticks
+    tracker = ConvergenceTracker(run.formation, control, box, max_ticks=10**9, arena=sc.arena if sc else None)
+    complete = np.all(np.isfinite(run.poses[..., 0]), axis=1)
+    for k in np.flatnonzero(complete):
+        wrapped = run.poses[k].copy()
+        for i in range(n):
+            tracker.on_pose(i, int(k), wrapped[i])
+    desired = np.array([run.formation.desired_at(k) for k in range(ticks)])
+    points = controlled_point(control, run.poses)
+    pos_err = position_errors(points, desired)
+    head_err = wrap_angle(run.poses[..., 2] - run.formation.desired_heading)
+    inter_world = run.poses[..., :2] + rotate(run.poses[..., 2], run.intermediate)
+    inter_heading = run.poses[..., 2] - run.psi
+    for i in range(n):  # psi is wrapped: unwrap the intermediate heading over the recorded ticks
+        ok = np.isfinite(inter_heading[:, i])
+        inter_heading[ok, i] = np.unwrap(inter_heading[ok, i])
+    end = tracker.converged_tick + run.formation.phases[-1].start_tick if tracker.converged_tick else ticks
+    omega = run.commands[..., 1]
+    turning = np.nansum(np.abs(omega[:end]), axis=0) * run.dt
+    mean_rate = turning / (end * run.dt) if end else np.full(n, np.nan)
+
+    latency: dict[str, Any] = {}
+    pose_to_cmd = (run.command_receive_ns - run.pose_receive_ns) / 1e6
+    valid = (run.command_receive_ns >= 0) & (run.pose_receive_ns >= 0)
+    latency['pose_to_command_ms'] = _stats(pose_to_cmd[valid])
+    lockstep = '/clock' in run.contents.topics
+    if not lockstep:  # stamps are wall time: camera (or sim) to recorder
+        ok = (run.pose_receive_ns >= 0) & (run.pose_stamp_ns >= 0)
+        latency['pose_stamp_to_recorder_ms'] = _stats((run.pose_receive_ns - run.pose_stamp_ns)[ok] / 1e6)
+    last = int(np.flatnonzero(complete)[-1]) if complete.any() else -1
+
+    def snapshot(k: int) -> dict[str, Any]:
+        return {'tick': k, 'position_error_m': pos_err[k].tolist(),
+                'position_error_px': m_to_px(pos_err[k], mpp).tolist() if sc else None,
+                'heading_error_rad': head_err[k].tolist()}
+
+    conv_abs = (tracker.converged_tick + run.formation.phases[-1].start_tick) if tracker.converged_tick else None
+    summary = {
+        'bag': str(run.contents.path),
+        'complete': run.contents.complete,
+        'note': run.contents.note,
+        'scenario': sc.name if sc else None,
+        'mode': 'lockstep' if lockstep else 'free',
+        'agents': n,
+        'dt': run.dt,
+        'ticks_recorded': ticks,
+        'complete_ticks': int(complete.sum()),
+        'missing_pose_ticks': {str(i): int(np.sum(~np.isfinite(run.poses[:, i, 0]))) for i in range(n)},
+        'convergence_box_m': box,
+        'converged': tracker.converged_tick is not None,
+        'converged_tick': tracker.converged_tick,
+        'converged_time_s': tracker.converged_tick * run.dt if tracker.converged_tick else None,
+        'phase_ticks': {str(k): v for k, v in tracker.phase_ticks.items()},
+        'at_convergence': snapshot(conv_abs) if conv_abs is not None else None,
+        'final': snapshot(last) if last >= 0 else None,
+        'turning_rad': turning.tolist(),
+        'mean_abs_omega_rad_s': mean_rate.tolist(),
+        'max_excursion_m': tracker.max_excursion,
+        'latency': latency,
+        'topics': topic_statistics(run),
+    }
+    return Analysis(run, summary, pos_err, head_err, inter_world, inter_heading)
+
+
+def summary_markdown(a: Analysis) -> str:
+    s = a.summary
+    lines = [f'# Analysis of {s["bag"]}', '']
+    if s['note']:
+        lines += [f'**{s["note"]}**', '']
+    converged = f'yes, at tick {s["converged_tick"]} ({s["converged_time_s"]:.2f} s)' if s['converged'] else 'no'
+    lines += [
+        f'- scenario: {s["scenario"] or "(not recorded)"}, {s["agents"]} agents, {s["mode"]}, dt = {s["dt"]} s',
+        f'- ticks recorded: {s["ticks_recorded"]} ({s["complete_ticks"]} with every pose)',
+        f'- converged: {converged}',
+        f'- largest excursion outside the arena: {s["max_excursion_m"]:.3f} m',
+        '',
+        '| agent | position error [m] | heading error [rad] | turning until convergence [rad] '
+        '| mean abs omega [rad/s] |',
+        '|---|---|---|---|---|',
+    ]
+    snap = s['at_convergence'] or s['final'] or {'position_error_m': [math.nan] * s['agents'],
+                                                 'heading_error_rad': [math.nan] * s['agents']}
+    for i in range(s['agents']):
+        lines.append(f'| {i} | {snap["position_error_m"][i]:.4f} | {snap["heading_error_rad"][i]:+.4f} | '
+                     f'{s["turning_rad"][i]:.2f} | {s["mean_abs_omega_rad_s"][i]:.3f} |')
+    lines += ['', f'Errors are at {"convergence" if s["at_convergence"] else "the last complete tick"}.', '',
+              '| topic | messages | rate [Hz] | longest gap [s] |', '|---|---|---|---|']
+    for topic, st in s['topics'].items():
+        lines.append(f'| {topic} | {st["count"]} | {st["rate_hz"]:.1f} | {st["max_gap_s"]:.3f} |')
+    lines += ['', '| latency | p50 | p95 | p99 | max | n |', '|---|---|---|---|---|---|']
+    for name, st in s['latency'].items():
+        if st:
+            lines.append(f'| {name} | {st["p50"]:.2f} | {st["p95"]:.2f} | {st["p99"]:.2f} | {st["max"]:.2f} | '
+                         f'{st["n"]} |')
+    return '\n'.join(lines) + '\n'
+
+
+def compare(analyses: list[Analysis]) -> dict[str, Any]:
+    """The runs side by side, and the CMAE of every run against the first (method.md 5)."""
+    ref = analyses[0]
+    rows = []
+    for a in analyses:
+        s = a.summary
+        snap = s['at_convergence'] or s['final']
+        row = {'bag': s['bag'], 'scenario': s['scenario'], 'converged_tick': s['converged_tick'],
+               'worst_position_error_m': max(snap['position_error_m']),
+               'worst_heading_error_rad': max(abs(h) for h in snap['heading_error_rad']),
+               'mean_abs_omega_rad_s': float(np.mean(s['mean_abs_omega_rad_s'])),
+               'max_excursion_m': s['max_excursion_m']}
+        if a.run.num_agents == ref.run.num_agents:
+            row['cmae_rad_s'] = float(np.mean(np.abs(np.array(ref.summary['mean_abs_omega_rad_s'])
+                                                     - np.array(s['mean_abs_omega_rad_s']))))
+            k = min(a.run.num_ticks, ref.run.num_ticks)
+            if s['converged_tick']:
+                k = min(k, s['converged_tick'] + a.run.formation.phases[-1].start_tick)
+            diff = np.abs(ref.run.commands[:k, :, 1] - a.run.commands[:k, :, 1])
+            row['cmae_time_aligned_rad_s'] = float(np.nanmean(np.nansum(diff, axis=0) * a.run.dt / (k * a.run.dt)))
+        rows.append(row)
+    return {'reference': ref.summary['bag'], 'runs': rows}
+
+
+def compare_markdown(result: dict[str, Any]) -> str:
+    lines = [f'# Comparison (CMAE against {result["reference"]})', '',
+             '| run | scenario | converged tick | worst pos. error [m] | worst heading [rad] '
+             '| mean abs omega [rad/s] | CMAE [rad/s] | CMAE time-aligned [rad/s] | excursion [m] |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for r in result['runs']:
+        lines.append(f'| {r["bag"]} | {r["scenario"]} | {r["converged_tick"] if r["converged_tick"] else "-"} | '
+                     f'{r["worst_position_error_m"]:.4f} | {r["worst_heading_error_rad"]:.3f} | '
+                     f'{r["mean_abs_omega_rad_s"]:.3f} | {r.get("cmae_rad_s", float("nan")):.3f} | '
+                     f'{r.get("cmae_time_aligned_rad_s", float("nan")):.3f} | {r["max_excursion_m"]:.3f} |')
+    return '\n'.join(lines) + '\n'
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    path.write_text(json.dumps(data, indent=2, default=lambda x: None if isinstance(x, float) and math.isnan(x)
+                               else float(x)))
