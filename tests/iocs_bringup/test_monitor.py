@@ -51,3 +51,25 @@ def test_timeout_and_excursion():
     feed(t, 5, 1.0)
     assert t.done and t.converged_tick is None
     assert t.max_excursion > 0.0
+
+
+def test_ticks_are_evaluated_in_order_when_messages_arrive_out_of_order():
+    t = tracker()
+    near = np.hstack([DESIRED, np.zeros((4, 1))])
+    for i in range(3):
+        t.on_pose(i, 5, near[i])  # tick 5 is in the box, but agent 3's pose of it is late
+    for i in range(4):
+        t.on_pose(i, 6, near[i])
+    assert t.converged_tick is None  # tick 6 waits for tick 5
+    t.on_pose(3, 5, near[3])
+    assert t.converged_tick == 5 and t.last.tick == 6
+
+
+def test_a_tick_that_never_completes_is_skipped_after_the_window():
+    t = tracker()
+    near = np.hstack([DESIRED, np.zeros((4, 1))])
+    t.on_pose(0, 1, near[0])  # the rest of tick 1 is lost
+    for tick in range(2, 2 + 26):
+        for i in range(4):
+            t.on_pose(i, tick, near[i] + 0.1)
+    assert t.last is not None and t.last.tick == 27

@@ -6,6 +6,7 @@
     iocs analyze BAG           metrics, figures and an animation of a recorded run
     iocs compare BAG BAG...    runs side by side, CMAE against the first
     iocs replay BAG            republish a recording with its timing (--rate, --start, --loop, --topics)
+    iocs view                  live view of a running system (web page on 127.0.0.1:8765, RViz markers)
 
 SCENARIO is a YAML path or the name of a file in config/scenarios (``paper_static``). Exit codes of
 ``run``: 0 converged, 1 not converged, 2 bad scenario or a failed process, 130 interrupted.
@@ -150,6 +151,11 @@ def main(argv: list[str] | None = None) -> int:
                        help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
     p_run.add_argument('--no-record', action='store_true', help='do not write a bag')
     p_run.add_argument('--json', action='store_true', help='print the summary as JSON')
+    p_run.add_argument('--view', action='store_true', help='live view: a web page on 127.0.0.1 and RViz markers')
+    p_run.add_argument('--view-port', type=int, default=8765, help='port of the live view (default 8765)')
+    p_view = sub.add_parser('view', help='live view of a running system: web page and /iocs/markers')
+    p_view.add_argument('--port', type=int, default=8765)
+    p_view.add_argument('--domain-id', type=int, help="ROS_DOMAIN_ID of the run to watch (default: the environment's)")
     p_rep = sub.add_parser('reproduce', help="run the paper's experiments, write a report and figures")
     p_rep.add_argument('--output', default='reproduce', help='report directory (default: reproduce)')
     p_rep.add_argument('--quick', action='store_true', help='small sizes (seconds), for tests and a first look')
@@ -185,6 +191,12 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_ERROR
     if args.command == 'replay':
         return _replay(args)
+    if args.command == 'view':
+        from iocs_bringup import live
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        if args.domain_id is not None:
+            os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
+        return live.main(['--ros-args', '-p', f'port:={args.port}'])
     if args.command == 'reproduce':
         from iocs_sim.report import reproduce
         reproduce(args.output, config_dir(), quick=args.quick, workers=args.workers, rounds_c=args.rounds_c,
@@ -199,7 +211,8 @@ def main(argv: list[str] | None = None) -> int:
             print(_describe(load_scenario(path, overrides)))
             return 0
         result = run(path, overrides, output_dir=args.output, domain_id=args.domain_id,
-                     discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed)
+                     discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed,
+                     view_port=args.view_port if args.view else None)
     except ScenarioError as exc:
         print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
         return EXIT_ERROR

@@ -25,6 +25,8 @@ from iocs_msgs.msg import FormationGoal
 
 FloatArray = NDArray[np.float64]
 
+REORDER_WINDOW = 25  # ticks: how long an incomplete tick is waited for once a newer one is complete
+
 
 @dataclass
 class Snapshot:
@@ -60,6 +62,8 @@ class ConvergenceTracker:
     max_excursion: float = 0.0  # m outside the arena, largest seen
     complete_ticks: int = 0
     _pending: dict[int, dict[int, FloatArray]] = field(default_factory=dict)
+    _next_tick: int = 0
+    _newest_complete: int = -1
 
     @property
     def last_start(self) -> int:
@@ -76,19 +80,28 @@ class ConvergenceTracker:
         return self.converged_tick is not None or self.out_of_ticks
 
     def on_pose(self, agent: int, tick: int, pose: FloatArray) -> Snapshot | None:
-        """Add a pose; returns the snapshot when this completes a tick."""
+        """Add a pose; returns the newest snapshot evaluated because of it, if any.
+
+        Ticks are evaluated in order, each once complete, even when messages of different agents
+        arrive out of order. A tick still incomplete ``REORDER_WINDOW`` ticks after a newer one
+        completed (free-running: a pose was lost) is skipped.
+        """
         n = self.formation.num_agents
-        if not 0 <= agent < n or tick < 0:
+        if not 0 <= agent < n or tick < self._next_tick:
             return None
-        slot = self._pending.setdefault(tick, {})
-        slot[agent] = np.asarray(pose, dtype=float)
-        if len(slot) < n:
-            return None
-        del self._pending[tick]
-        for old in [k for k in self._pending if k < tick]:
-            del self._pending[old]  # never completed (free-running: a pose was lost)
-        poses = np.array([slot[i] for i in range(n)])
-        return self._evaluate(tick, poses)
+        self._pending.setdefault(tick, {})[agent] = np.asarray(pose, dtype=float)
+        if len(self._pending[tick]) == n:
+            self._newest_complete = max(self._newest_complete, tick)
+        snap = None
+        while self._next_tick <= self._newest_complete:
+            slot = self._pending.get(self._next_tick)
+            if slot is not None and len(slot) == n:
+                snap = self._evaluate(self._next_tick, np.array([slot[i] for i in range(n)]))
+            elif slot is not None and self._newest_complete - self._next_tick < REORDER_WINDOW:
+                break  # part of this tick is in: wait for the rest
+            self._pending.pop(self._next_tick, None)
+            self._next_tick += 1
+        return snap
 
     def _evaluate(self, tick: int, poses: FloatArray) -> Snapshot:
         desired = self.formation.desired_at(tick)

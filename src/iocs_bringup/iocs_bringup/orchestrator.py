@@ -189,6 +189,7 @@ def run(
     seed: int | None = None,
     startup_timeout: float = 60.0,
     stop_on_convergence: bool = True,
+    view_port: int | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run a scenario end to end and return its result.
@@ -203,6 +204,7 @@ def run(
         seed: initial-pose seed, overriding the scenario's.
         startup_timeout: seconds to wait for every node to come up.
         stop_on_convergence: stop at convergence (else run to ``run.max_ticks``, e.g. to benchmark).
+        view_port: also start the live view (markers and a web page on http://127.0.0.1:PORT/).
         progress: called with a one-line status about once a second; default: stderr.
 
     Raises:
@@ -235,6 +237,8 @@ def run(
     if record:
         specs.append(('recorder', [py, '-m', 'iocs_bringup.recorder', *ros_args]))
     specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args]))
+    if view_port is not None:
+        specs.append(('view', [py, '-m', 'iocs_bringup.live', '--ros-args', '-p', f'port:={view_port}']))
     for i in range(scenario.num_agents):
         specs.append((f'agent_{i}', [py, '-m', 'iocs_agent.node', *ros_args, '-r',
                                      f'__ns:={topics.agent_namespace(i)}']))
@@ -257,6 +261,8 @@ def run(
         for name, argv in specs:
             children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
         show(f'{scenario.name}: started {len(children)} processes (ROS_DOMAIN_ID={domain}), waiting for the graph')
+        if view_port is not None:
+            show(f'{scenario.name}: live view on http://127.0.0.1:{view_port}/')
         _wait_for_graph(monitor, executor, children, scenario.num_agents, list(record_topics) if record else [],
                         startup_timeout)
         _call_start(monitor, executor, children)
