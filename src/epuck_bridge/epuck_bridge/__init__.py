@@ -1,0 +1,1 @@
+"""epuck_bridge: wheel commands to GCtronic e-pucks over Bluetooth (RFCOMM serial)."""
