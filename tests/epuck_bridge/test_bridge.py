@@ -4,6 +4,7 @@ import math
 import time
 
 import pytest
+
 from epuck_bridge.bridge import BridgeCore
 from epuck_bridge.client import EpuckClient, open_transport
 from epuck_bridge.emulator import PtyRobot

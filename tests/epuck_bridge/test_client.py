@@ -4,10 +4,10 @@ import os
 import time
 
 import pytest
-from epuck_bridge.client import EpuckClient, LinkError, ReplyTimeoutError, SocketTransport, open_transport
-from epuck_bridge.emulator import PtyRobot
 
 from epuck_bridge import protocol as p
+from epuck_bridge.client import EpuckClient, LinkError, ReplyTimeoutError, SocketTransport, open_transport
+from epuck_bridge.emulator import PtyRobot
 
 
 @pytest.fixture

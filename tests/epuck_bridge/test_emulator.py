@@ -1,9 +1,9 @@
 """The emulator behaves as epuck.md says the firmware does."""
 
 import pytest
-from epuck_bridge.emulator import BANNER, EpuckEmulator
 
 from epuck_bridge import protocol as p
+from epuck_bridge.emulator import BANNER, EpuckEmulator
 
 
 def test_speeds_clamp_but_echo_unclamped():

@@ -1,6 +1,7 @@
 import math
 
 import pytest
+
 from epuck_bridge.kinematics import EpuckGeometry, odometry, steps_to_twist, twist_to_steps
 
 EPUCK = EpuckGeometry()

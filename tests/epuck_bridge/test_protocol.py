@@ -1,9 +1,9 @@
 import pytest
-from epuck_bridge.emulator import EpuckEmulator
 from hypothesis import given
 from hypothesis import strategies as st
 
 from epuck_bridge import protocol as p
+from epuck_bridge.emulator import EpuckEmulator
 
 int16 = st.integers(min_value=-32768, max_value=32767)
 

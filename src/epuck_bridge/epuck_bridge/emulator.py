@@ -219,12 +219,15 @@ class PtyRobot:
         drop_probability: chance that a byte from the host is lost.
         pose: initial pose (x [m], y [m], heading [rad]) of the wheel odometry.
         seed: of the byte-dropping random generator.
+        baud: if given, each reply also waits for the serial framing of its request and itself
+            (10 bits per byte at this rate; the robot's UART runs at 115200).
     """
 
     def __init__(self, generation: str = 'epuck1', latency: float = 0.0, drop_probability: float = 0.0,
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0), geometry: EpuckGeometry | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, baud: float | None = None) -> None:
         self.emulator = EpuckEmulator(generation)
+        self.byte_time = 10.0 / baud if baud else 0.0
         self.latency = latency
         self.drop_probability = drop_probability
         self.geometry = geometry or EpuckGeometry(max_steps_per_second=self.emulator.limit)
@@ -266,7 +269,8 @@ class PtyRobot:
         pending: list[tuple[float, bytes]] = []
         last = time.monotonic()
         while not self._stop.is_set():
-            ready, _, _ = select.select([self.master], [], [], 0.002)
+            wait = 0.002 if not pending else max(0.0, min(0.002, pending[0][0] - time.monotonic()))
+            ready, _, _ = select.select([self.master], [], [], wait)
             now = time.monotonic()
             with self._lock:
                 before = list(self.emulator.travelled)
@@ -285,7 +289,8 @@ class PtyRobot:
                     with self._lock:
                         reply = self.emulator.feed(kept)
                     if reply:
-                        pending.append((now + self.latency, reply))
+                        framing = (len(kept) + len(reply)) * self.byte_time
+                        pending.append((now + self.latency + framing, reply))
             while pending and pending[0][0] <= now:
                 _, reply = pending.pop(0)
                 if self.alive:

@@ -151,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
                        help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
     p_run.add_argument('--no-record', action='store_true', help='do not write a bag')
     p_run.add_argument('--json', action='store_true', help='print the summary as JSON')
+    p_run.add_argument('--hardware', choices=('sim', 'emulated'), default='sim',
+                       help='what stands in for camera and robots: sim (default) or emulated e-pucks on ptys')
     p_run.add_argument('--view', action='store_true', help='live view: a web page on 127.0.0.1 and RViz markers')
     p_run.add_argument('--view-port', type=int, default=8765, help='port of the live view (default 8765)')
     p_view = sub.add_parser('view', help='live view of a running system: web page and /iocs/markers')
@@ -212,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         result = run(path, overrides, output_dir=args.output, domain_id=args.domain_id,
                      discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed,
-                     view_port=args.view_port if args.view else None)
+                     view_port=args.view_port if args.view else None, hardware=args.hardware)
     except ScenarioError as exc:
         print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
         return EXIT_ERROR

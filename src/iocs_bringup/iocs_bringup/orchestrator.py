@@ -190,6 +190,7 @@ def run(
     startup_timeout: float = 60.0,
     stop_on_convergence: bool = True,
     view_port: int | None = None,
+    hardware: str = 'sim',
     progress: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run a scenario end to end and return its result.
@@ -205,11 +206,17 @@ def run(
         startup_timeout: seconds to wait for every node to come up.
         stop_on_convergence: stop at convergence (else run to ``run.max_ticks``, e.g. to benchmark).
         view_port: also start the live view (markers and a web page on http://127.0.0.1:PORT/).
+        hardware: what stands in for camera and robots: ``sim`` (the kinematic simulator) or
+            ``emulated`` (e-puck emulators on ptys, one bridge process per robot, free-running).
         progress: called with a one-line status about once a second; default: stderr.
 
     Raises:
         ScenarioError: the scenario is invalid (nothing was started).
     """
+    if hardware not in ('sim', 'emulated'):
+        raise ValueError(f"hardware must be 'sim' or 'emulated', got {hardware!r}")
+    if hardware == 'emulated':
+        overrides = [*overrides, 'run.mode=free']  # real time: the emulated wheels turn with the clock
     scenario = load_scenario(scenario_path, overrides)
     show = progress or _stderr_progress(sys.stderr)
     domain = default_domain_id() if domain_id is None else int(domain_id)
@@ -221,6 +228,9 @@ def run(
     scenario_file = write_resolved(scenario, run_dir / 'scenario.yaml')
     mode = scenario.run.mode
     record_topics = recorded_topics(scenario.num_agents, mode)
+    if hardware == 'emulated':
+        record_topics.update({f'{topics.agent_namespace(i)}/odom': 'nav_msgs/msg/Odometry'
+                              for i in range(scenario.num_agents)})
     bag_path = run_dir / 'bag' if record else None
     params_file = _ros_params_file(run_dir / 'params.yaml', scenario_file.resolve(), scenario,
                                    bag_path.resolve() if bag_path else None, record_topics)
@@ -236,7 +246,12 @@ def run(
     specs: list[tuple[str, list[str]]] = []
     if record:
         specs.append(('recorder', [py, '-m', 'iocs_bringup.recorder', *ros_args]))
-    specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args]))
+    devices_file = run_dir / 'devices.yaml'
+    if hardware == 'sim':
+        specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args]))
+    else:
+        specs.append(('fleet', [py, '-m', 'epuck_bridge.fleet', *ros_args, '-p',
+                                f'devices_file:={devices_file.resolve()}']))
     if view_port is not None:
         specs.append(('view', [py, '-m', 'iocs_bringup.live', '--ros-args', '-p', f'port:={view_port}']))
     for i in range(scenario.num_agents):
@@ -260,11 +275,14 @@ def run(
         executor.add_node(monitor)
         for name, argv in specs:
             children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
+        if hardware == 'emulated':
+            for name, argv in _bridge_specs(devices_file, children, scenario.num_agents, startup_timeout):
+                children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
         show(f'{scenario.name}: started {len(children)} processes (ROS_DOMAIN_ID={domain}), waiting for the graph')
         if view_port is not None:
             show(f'{scenario.name}: live view on http://127.0.0.1:{view_port}/')
         _wait_for_graph(monitor, executor, children, scenario.num_agents, list(record_topics) if record else [],
-                        startup_timeout)
+                        startup_timeout, hardware)
         _call_start(monitor, executor, children)
         ticking = time.monotonic()
         reason = _watch(monitor, executor, children, tracker, scenario, show, stop_on_convergence)
@@ -321,10 +339,30 @@ def _check_children(children: list[_Child]) -> None:
                            f'its log ({child.log_path}) ends:\n{child.tail()}')
 
 
+def _bridge_specs(devices_file: Path, children: list[_Child], n: int, timeout: float) -> list[tuple[str, list[str]]]:
+    """One bridge process per robot, on the pty the emulated fleet wrote for it."""
+    deadline = time.monotonic() + timeout
+    while not devices_file.exists():
+        _check_children(children)
+        if time.monotonic() > deadline:
+            raise RunError(f'the emulated fleet did not write {devices_file}')
+        time.sleep(0.05)
+    devices = yaml.safe_load(devices_file.read_text())
+    return [(f'bridge_{i}', [sys.executable, '-m', 'epuck_bridge.node', '--ros-args', '-r',
+                             f'__ns:={topics.agent_namespace(i)}', '-p', f'device:={devices[f"agent_{i}"]}',
+                             '-p', 'command_rate:=50.0'])
+            for i in range(n)]
+
+
 def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child], n: int,
-                    record_topics: list[str], timeout: float) -> None:
+                    record_topics: list[str], timeout: float, hardware: str = 'sim') -> None:
     """Until every node is up and the recorder has subscribed to every topic."""
-    expected = {('iocs_sim', '/')} | {('iocs_agent', topics.agent_namespace(i)) for i in range(n)}
+    expected = {('iocs_agent', topics.agent_namespace(i)) for i in range(n)}
+    if hardware == 'sim':
+        expected.add(('iocs_sim', '/'))
+    else:
+        expected.add(('iocs_emulated_fleet', '/'))
+        expected |= {('epuck_bridge', topics.agent_namespace(i)) for i in range(n)}
     deadline = time.monotonic() + timeout
     while True:
         executor.spin_once(timeout_sec=0.05)

@@ -1,0 +1,37 @@
+# Scenario A on e-pucks (emulated or real): wheel saturation, the clipped eq. 21 so that robots
+# stay near the table, free-running at 50 Hz. Run: iocs run epuck_static --hardware emulated
+name: epuck_static
+description: Paper scenario A with e-puck wheel limits and the clipped reference generator.
+agents: 4
+phases:
+  - start_tick: 0
+    desired: [[320, 360], [200, 240], [320, 120], [440, 240]]
+units: px
+metres_per_pixel: 0.0025
+arena: {width: 640, height: 480, enforce_bounds: false}
+graph: two_predecessor
+desired_heading: 0.0
+gains: ../gains/table1.yaml
+robot: ../robots/epuck.yaml
+control:
+  dt: 0.02
+  update_step: 1.0
+  iocs: true
+  strategy: ncs
+  reference: clipped
+  dead_zone: 1.0e-6
+  nid_offset: 10.0
+  estimate_init: own_position
+  saturate_commands: true       # the agents command what the wheels can do
+initial:
+  seed: 1
+  x_range: [20, 620]
+  y_range: [20, 460]
+  leader_heading: 0.0
+run:
+  mode: free
+  max_ticks: 6000
+  convergence_box: 6.0
+  wall_timeout: 300.0
+  command_timeout: 0.25
+  sim_saturation: true
