@@ -1,5 +1,8 @@
 """Emulated robots for a whole run: one :class:`PtyRobot` per agent, and a camera that sees them.
 
+With ``emulate:=false`` (real robots) it only publishes the goal and the scenario and serves
+``/sim/start``; the poses then come from the camera (the vision node, or your own).
+
 The agents and the bridges are the same processes as with real robots; this node stands in for the
 robots and the top-view camera: each robot is an emulator on its own pseudo-terminal (whose path it
 writes to ``devices_file`` for the bridges), and every dt it publishes each robot's pose, which its
@@ -44,6 +47,7 @@ class FleetNode(Node):
         self.declare_parameter('generation', 'epuck1', d(description='epuck1 or epuck2'))
         self.declare_parameter('latency', 0.002, d(description='reply latency [s]'))
         self.declare_parameter('drop_probability', 0.0, d(description='chance that a byte from the host is lost'))
+        self.declare_parameter('emulate', True, d(description='false: real robots, poses from an external camera'))
         path = str(self.get_parameter('scenario_file').value)
         if not path:
             raise ValueError('parameter scenario_file is not set')
@@ -52,7 +56,8 @@ class FleetNode(Node):
         geometry = EpuckGeometry(axle_length=sc.robot.axle_length,
                                  max_steps_per_second=1000 if generation == 'epuck1' else 1100)
         poses = sc.initial.draw(sc.num_agents)
-        self.robots = [PtyRobot(generation, float(self.get_parameter('latency').value),
+        emulate = bool(self.get_parameter('emulate').value)
+        self.robots = [] if not emulate else [PtyRobot(generation, float(self.get_parameter('latency').value),
                                 float(self.get_parameter('drop_probability').value), tuple(pose), geometry, seed=i)
                        for i, pose in enumerate(poses)]
         devices_file = str(self.get_parameter('devices_file').value)
@@ -61,14 +66,17 @@ class FleetNode(Node):
                 yaml.safe_dump({f'agent_{i}': r.device for i, r in enumerate(self.robots)}, f)
         pub_qos = topics.publisher_qos('free')
         self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), pub_qos)
-                          for i in range(sc.num_agents)]
+                          for i in range(sc.num_agents)] if emulate else []
         self.goal_pub = self.create_publisher(FormationGoal, topics.GOAL_TOPIC, topics.GOAL_QOS)
         self.scenario_pub = self.create_publisher(String, topics.SCENARIO_TOPIC, topics.GOAL_QOS)
         self.scenario_pub.publish(String(data=resolved_yaml(sc)))
         self.create_service(Trigger, topics.START_SERVICE, self._on_start)
         self.started = False
-        self.get_logger().info(f'{len(self.robots)} emulated {generation} robots: '
-                               + ', '.join(r.device for r in self.robots))
+        if emulate:
+            self.get_logger().info(f'{len(self.robots)} emulated {generation} robots: '
+                                   + ', '.join(r.device for r in self.robots))
+        else:
+            self.get_logger().info('real robots: publishing the goal only; poses come from the camera')
 
     def _on_start(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self.started:
@@ -77,8 +85,9 @@ class FleetNode(Node):
         self.started = True
         self.t0 = self.get_clock().now().nanoseconds
         self.goal_pub.publish(formation_to_msg(self.scenario.formation, self.scenario.control.dt, self.t0))
-        self._camera()
-        self.create_timer(self.scenario.control.dt, self._camera)
+        if self.robots:
+            self._camera()
+            self.create_timer(self.scenario.control.dt, self._camera)
         response.success, response.message = True, 'running'
         return response
 

@@ -151,8 +151,9 @@ def main(argv: list[str] | None = None) -> int:
                        help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
     p_run.add_argument('--no-record', action='store_true', help='do not write a bag')
     p_run.add_argument('--json', action='store_true', help='print the summary as JSON')
-    p_run.add_argument('--hardware', choices=('sim', 'emulated'), default='sim',
-                       help='what stands in for camera and robots: sim (default) or emulated e-pucks on ptys')
+    p_run.add_argument('--hardware', choices=('sim', 'emulated', 'epuck'), default='sim',
+                       help='sim (default), emulated e-pucks on ptys, or real e-pucks (--hardware-file)')
+    p_run.add_argument('--hardware-file', help='robots for --hardware epuck (default config/hardware/epuck.yaml)')
     p_run.add_argument('--view', action='store_true', help='live view: a web page on 127.0.0.1 and RViz markers')
     p_run.add_argument('--view-port', type=int, default=8765, help='port of the live view (default 8765)')
     p_view = sub.add_parser('view', help='live view of a running system: web page and /iocs/markers')
@@ -214,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         result = run(path, overrides, output_dir=args.output, domain_id=args.domain_id,
                      discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed,
-                     view_port=args.view_port if args.view else None, hardware=args.hardware)
+                     view_port=args.view_port if args.view else None, hardware=args.hardware,
+                     hardware_file=args.hardware_file)
     except ScenarioError as exc:
         print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
         return EXIT_ERROR

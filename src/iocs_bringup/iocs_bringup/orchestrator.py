@@ -191,6 +191,7 @@ def run(
     stop_on_convergence: bool = True,
     view_port: int | None = None,
     hardware: str = 'sim',
+    hardware_file: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run a scenario end to end and return its result.
@@ -206,18 +207,25 @@ def run(
         startup_timeout: seconds to wait for every node to come up.
         stop_on_convergence: stop at convergence (else run to ``run.max_ticks``, e.g. to benchmark).
         view_port: also start the live view (markers and a web page on http://127.0.0.1:PORT/).
-        hardware: what stands in for camera and robots: ``sim`` (the kinematic simulator) or
-            ``emulated`` (e-puck emulators on ptys, one bridge process per robot, free-running).
+        hardware: what stands in for camera and robots: ``sim`` (the kinematic simulator),
+            ``emulated`` (e-puck emulators on ptys, one bridge process per robot, free-running) or
+            ``epuck`` (real robots from ``hardware_file``, poses from an external camera node).
+        hardware_file: the robots of ``epuck`` (default config/hardware/epuck.yaml).
         progress: called with a one-line status about once a second; default: stderr.
 
     Raises:
         ScenarioError: the scenario is invalid (nothing was started).
     """
-    if hardware not in ('sim', 'emulated'):
-        raise ValueError(f"hardware must be 'sim' or 'emulated', got {hardware!r}")
-    if hardware == 'emulated':
+    if hardware not in ('sim', 'emulated', 'epuck'):
+        raise ValueError(f"hardware must be 'sim', 'emulated' or 'epuck', got {hardware!r}")
+    if hardware != 'sim':
         overrides = [*overrides, 'run.mode=free']  # real time: the emulated wheels turn with the clock
     scenario = load_scenario(scenario_path, overrides)
+    links = None
+    if hardware == 'epuck':
+        from epuck_bridge.config import load_hardware
+        default = Path(__file__).resolve().parents[3] / 'config' / 'hardware' / 'epuck.yaml'
+        links = load_hardware(hardware_file or default, scenario.num_agents)
     show = progress or _stderr_progress(sys.stderr)
     domain = default_domain_id() if domain_id is None else int(domain_id)
     if not 0 <= domain <= 232:
@@ -228,7 +236,7 @@ def run(
     scenario_file = write_resolved(scenario, run_dir / 'scenario.yaml')
     mode = scenario.run.mode
     record_topics = recorded_topics(scenario.num_agents, mode)
-    if hardware == 'emulated':
+    if hardware != 'sim':
         record_topics.update({f'{topics.agent_namespace(i)}/odom': 'nav_msgs/msg/Odometry'
                               for i in range(scenario.num_agents)})
     bag_path = run_dir / 'bag' if record else None
@@ -251,7 +259,8 @@ def run(
         specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args]))
     else:
         specs.append(('fleet', [py, '-m', 'epuck_bridge.fleet', *ros_args, '-p',
-                                f'devices_file:={devices_file.resolve()}']))
+                                f'devices_file:={devices_file.resolve()}', '-p',
+                                f'emulate:={str(hardware == "emulated").lower()}']))
     if view_port is not None:
         specs.append(('view', [py, '-m', 'iocs_bringup.live', '--ros-args', '-p', f'port:={view_port}']))
     for i in range(scenario.num_agents):
@@ -275,9 +284,11 @@ def run(
         executor.add_node(monitor)
         for name, argv in specs:
             children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
-        if hardware == 'emulated':
-            for name, argv in _bridge_specs(devices_file, children, scenario.num_agents, startup_timeout):
+        if hardware != 'sim':
+            for name, argv in _bridge_specs(devices_file, children, scenario.num_agents, startup_timeout, links):
                 children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
+        if hardware == 'epuck':
+            show(f'{scenario.name}: waiting for a camera: poses on /agent_<i>/pose (the vision node or your own)')
         show(f'{scenario.name}: started {len(children)} processes (ROS_DOMAIN_ID={domain}), waiting for the graph')
         if view_port is not None:
             show(f'{scenario.name}: live view on http://127.0.0.1:{view_port}/')
@@ -339,18 +350,24 @@ def _check_children(children: list[_Child]) -> None:
                            f'its log ({child.log_path}) ends:\n{child.tail()}')
 
 
-def _bridge_specs(devices_file: Path, children: list[_Child], n: int, timeout: float) -> list[tuple[str, list[str]]]:
-    """One bridge process per robot, on the pty the emulated fleet wrote for it."""
-    deadline = time.monotonic() + timeout
-    while not devices_file.exists():
-        _check_children(children)
-        if time.monotonic() > deadline:
-            raise RunError(f'the emulated fleet did not write {devices_file}')
-        time.sleep(0.05)
-    devices = yaml.safe_load(devices_file.read_text())
+def _bridge_specs(devices_file: Path, children: list[_Child], n: int, timeout: float,
+                  links: Any = None) -> list[tuple[str, list[str]]]:
+    """One bridge process per robot: on the pty the emulated fleet wrote for it, or as configured."""
+    if links is not None:
+        devices = {f'agent_{r.agent}': r.device for r in links.robots}
+        extra = ['-p', f'command_rate:={links.command_rate}', '-p', f'watchdog:={links.watchdog}',
+                 '-p', f'max_steps_per_second:={links.max_steps_per_second}']
+    else:
+        deadline = time.monotonic() + timeout
+        while not devices_file.exists():
+            _check_children(children)
+            if time.monotonic() > deadline:
+                raise RunError(f'the emulated fleet did not write {devices_file}')
+            time.sleep(0.05)
+        devices = yaml.safe_load(devices_file.read_text())
+        extra = ['-p', 'command_rate:=50.0']
     return [(f'bridge_{i}', [sys.executable, '-m', 'epuck_bridge.node', '--ros-args', '-r',
-                             f'__ns:={topics.agent_namespace(i)}', '-p', f'device:={devices[f"agent_{i}"]}',
-                             '-p', 'command_rate:=50.0'])
+                             f'__ns:={topics.agent_namespace(i)}', '-p', f'device:={devices[f"agent_{i}"]}', *extra])
             for i in range(n)]
 
 
@@ -363,6 +380,7 @@ def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child],
     else:
         expected.add(('iocs_emulated_fleet', '/'))
         expected |= {('epuck_bridge', topics.agent_namespace(i)) for i in range(n)}
+    pose_topics = [topics.pose_topic(i) for i in range(n)]
     deadline = time.monotonic() + timeout
     while True:
         executor.spin_once(timeout_sec=0.05)
@@ -370,11 +388,13 @@ def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child],
         missing = expected - set(monitor.get_node_names_and_namespaces())
         unrecorded = [t for t in record_topics
                       if not any(i.node_name == RECORDER_NODE for i in monitor.get_subscriptions_info_by_topic(t))]
-        if not missing and not unrecorded:
+        no_camera = [t for t in pose_topics
+                     if hardware == 'epuck' and not monitor.get_publishers_info_by_topic(t)]
+        if not missing and not unrecorded and not no_camera:
             return
         if time.monotonic() > deadline:
             raise RunError(f'not up after {timeout:.0f} s: nodes {sorted(missing)}, '
-                           f'unrecorded topics {unrecorded[:5]}')
+                           f'unrecorded topics {unrecorded[:5]}, no pose publisher on {no_camera[:5]}')
 
 
 def _call_start(monitor: MonitorNode, executor: Any, children: list[_Child]) -> None:
