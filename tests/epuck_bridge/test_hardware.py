@@ -2,6 +2,7 @@
 node of the test that publishes what the emulated wheels did."""
 
 import threading
+import time
 
 import pytest
 import rclpy
@@ -70,3 +71,41 @@ def test_bad_hardware_files_are_refused(tmp_path, change, message):
     path.write_text(yaml.safe_dump(raw))
     with pytest.raises(HardwareError, match=message):
         load_hardware(path, 4)
+
+
+def test_fleet_mode_drives_every_robot_from_one_process(tmp_path, domain_id):
+    from geometry_msgs.msg import Twist
+
+    from epuck_bridge.node import fleet_nodes
+    robots = [PtyRobot('epuck1') for _ in range(3)]
+    hardware = tmp_path / 'epuck.yaml'
+    hardware.write_text(yaml.safe_dump({'command_rate': 50, 'robots': [
+        {'agent': i, 'device': r.device} for i, r in enumerate(robots)]}))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    nodes = fleet_nodes(str(hardware), 3, context=context)
+    driver = rclpy.create_node('driver', context=context)
+    pubs = [driver.create_publisher(Twist, f'/agent_{i}/cmd_vel', 10) for i in range(3)]
+    executor = SingleThreadedExecutor(context=context)
+    for node in [*nodes, driver]:
+        executor.add_node(node)
+    try:
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            for i, pub in enumerate(pubs):
+                msg = Twist()
+                msg.linear.x = 0.02 * (i + 1)
+                pub.publish(msg)
+            executor.spin_once(timeout_sec=0.02)
+        moved = [r.pose()[0] for r in robots]
+        assert 0 < moved[0] < moved[1] < moved[2]
+        assert [r.emulator.commanded[0] for r in robots] == [155, 311, 466]  # 0.02 m/s = 155 steps/s
+    finally:
+        for node in nodes:
+            node.shutdown()
+            node.destroy_node()
+        driver.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+        for r in robots:
+            r.close()

@@ -20,6 +20,7 @@ import math
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -139,9 +140,54 @@ class BridgeNode(Node):
             self.core.stop()
 
 
+def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None) -> list[BridgeNode]:
+    """One :class:`BridgeNode` per robot of a hardware file, to share one process and executor."""
+    from rclpy.parameter import Parameter
+
+    from epuck_bridge.config import load_hardware
+
+    hw = load_hardware(hardware_file, num_agents)
+    return [BridgeNode(namespace=f'/agent_{r.agent}', context=context, parameter_overrides=[
+        Parameter('device', value=r.device), Parameter('command_rate', value=hw.command_rate),
+        Parameter('watchdog', value=hw.watchdog), Parameter('max_steps_per_second', value=hw.max_steps_per_second)])
+        for r in hw.robots]
+
+
 def main(args: list[str] | None = None) -> int:
-    """``epuck-bridge --ros-args -r __ns:=/agent_0 -p device:=/dev/rfcomm0``."""
-    return run_node(BridgeNode, 'epuck-bridge', args)
+    """``epuck-bridge --ros-args -r __ns:=/agent_0 -p device:=/dev/rfcomm0`` (one robot), or
+    ``epuck-bridge --fleet config/hardware/epuck.yaml --agents 4`` (every robot in one process)."""
+    argv = list(sys.argv[1:] if args is None else args)
+    if '--fleet' not in argv:
+        return run_node(BridgeNode, 'epuck-bridge', args)
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    i = argv.index('--fleet')
+    hardware_file = argv[i + 1]
+    agents = int(argv[argv.index('--agents') + 1]) if '--agents' in argv else None
+    rclpy.init(args=[a for a in argv if a.startswith('--ros-args')] or None)
+    nodes: list[BridgeNode] = []
+    try:
+        if agents is None:
+            import yaml
+            robots = (yaml.safe_load(Path(hardware_file).read_text()) or {}).get('robots') or []
+            agents = len(robots)
+        nodes = fleet_nodes(hardware_file, agents)
+        executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
+    except (ValueError, OSError) as exc:
+        print(f'epuck-bridge: {exc}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in nodes:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
