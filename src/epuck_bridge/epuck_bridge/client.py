@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 from epuck_bridge import protocol as p
@@ -27,6 +28,18 @@ class Transport(Protocol):
     def read(self, size: int, timeout: float) -> bytes: ...
     def discard_input(self) -> None: ...
     def close(self) -> None: ...
+
+
+def read_exactly(read_once: Callable[[int, float], bytes], size: int, timeout: float) -> bytes:
+    """Up to ``size`` bytes within ``timeout`` [s] from ``read_once(wanted, seconds_left)``; fewer on timeout."""
+    deadline = time.monotonic() + timeout
+    out = bytearray()
+    while len(out) < size:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        out += read_once(size - len(out), left)
+    return bytes(out)
 
 
 class SerialTransport:
@@ -52,19 +65,13 @@ class SerialTransport:
             raise LinkError(f'{self.device}: write failed: {exc}') from None
 
     def read(self, size: int, timeout: float) -> bytes:
-        deadline = time.monotonic() + timeout
-        out = bytearray()
-        while len(out) < size:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
+        def once(wanted: int, left: float) -> bytes:
             self._port.timeout = left
             try:
-                chunk = self._port.read(size - len(out))
+                return self._port.read(wanted)
             except Exception as exc:
                 raise LinkError(f'{self.device}: read failed: {exc}') from None
-            out += chunk
-        return bytes(out)
+        return read_exactly(once, size, timeout)
 
     def discard_input(self) -> None:
         try:
@@ -111,23 +118,18 @@ class SocketTransport:
             raise LinkError(f'{self.device}: {exc}') from None
 
     def read(self, size: int, timeout: float) -> bytes:
-        deadline = time.monotonic() + timeout
-        out = bytearray()
-        while len(out) < size:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
+        def once(wanted: int, left: float) -> bytes:
             self._sock.settimeout(left)
             try:
-                chunk = self._sock.recv(size - len(out))
+                chunk = self._sock.recv(wanted)
             except TimeoutError:
-                break
+                return b''
             except OSError as exc:
                 raise LinkError(f'{self.device}: {exc}') from None
             if not chunk:
                 raise LinkError(f'{self.device}: connection closed')
-            out += chunk
-        return bytes(out)
+            return chunk
+        return read_exactly(once, size, timeout)
 
     def discard_input(self) -> None:
         self._sock.setblocking(False)
