@@ -15,6 +15,7 @@ Parameters: ``scenario_file`` (str), ``devices_file`` (str, YAML written here), 
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Any
 
@@ -61,9 +62,12 @@ class FleetNode(Node):
                                 float(self.get_parameter('drop_probability').value), tuple(pose), geometry, seed=i)
                        for i, pose in enumerate(poses)]
         devices_file = str(self.get_parameter('devices_file').value)
-        if devices_file:
-            with open(devices_file, 'w') as f:
+        if devices_file and emulate:
+            # Written whole, then renamed: the orchestrator waits for this file and reads it at once.
+            partial = f'{devices_file}.partial'
+            with open(partial, 'w') as f:
                 yaml.safe_dump({f'agent_{i}': r.device for i, r in enumerate(self.robots)}, f)
+            os.replace(partial, devices_file)
         pub_qos = topics.publisher_qos('free')
         self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), pub_qos)
                           for i in range(sc.num_agents)] if emulate else []

@@ -43,6 +43,7 @@ EXIT_CONVERGED = 0
 EXIT_NOT_CONVERGED = 1
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+DRAIN_SECONDS = 0.5  # s between the end of a run and stopping its processes, for the recorder
 
 
 class RunError(RuntimeError):
@@ -304,6 +305,10 @@ def run(
     finally:
         run_time = time.monotonic() - ticking if ticking is not None else 0.0
         cpu = {c.name: c.cpu_seconds() for c in children}
+        if record and reason in ('converged', 'max_ticks'):
+            # The recorder may be a few messages behind; they are lost once their publishers exit.
+            # (In lock-step the sim holds at its last tick meanwhile.)
+            time.sleep(DRAIN_SECONDS)
         _stop_children(children)
         if monitor is not None:
             monitor.destroy_node()
