@@ -103,7 +103,7 @@ if ! stamp_ok iocs-msgs "$h"; then
 fi
 
 # 5. our ament_python packages, editable so that a change to src/ needs no reinstall
-pkgs=(iocs_agent iocs_sim iocs_bringup epuck_bridge)
+pkgs=(iocs_agent iocs_sim iocs_bringup epuck_bridge iocs_vision)
 h=$(inputs_hash $(for p in "${pkgs[@]}"; do echo "$repo/src/$p/setup.py" "$repo/src/$p/package.xml"; done))
 if ! stamp_ok python-packages "$h"; then
   log "installing ${pkgs[*]}"
@@ -115,6 +115,6 @@ if ! stamp_ok python-packages "$h"; then
 fi
 
 # A final check that the whole chain imports, so that errors show here and not inside a run.
-"$vpy" -c "import rclpy, iocs_msgs.msg, iocs_agent, iocs_sim, iocs_bringup, epuck_bridge" \
+"$vpy" -c "import rclpy, iocs_msgs.msg, iocs_agent, iocs_sim, iocs_bringup, epuck_bridge, iocs_vision" \
   || { log "import check failed: remove $venv and run again"; exit 1; }
 log "ready: $venv"

@@ -1,0 +1,138 @@
+"""Camera pixels <-> floor metres: the one place where image coordinates become world poses.
+
+Image coordinates ``(u, v)`` have v pointing down; the world frame is REP 103 (x, y in metres,
+counter-clockwise yaw). A floor homography from at least four surveyed points maps one to the
+other; a pose is mapped by transforming its centre and a point ahead of it. Markers sit above the
+floor: with the camera ``camera_height`` above the point ``camera_foot`` (world), a marker at
+``marker_height`` is seen displaced radially by ``H / (H - h)``; :meth:`FloorCalibration.to_world`
+undoes that. Optional lens undistortion uses the OpenCV camera matrix and distortion coefficients.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+class CalibrationError(ValueError):
+    """A calibration that cannot be used; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class FloorCalibration:
+    """Pixel <-> world mapping of a fixed top-view camera.
+
+    Attributes:
+        homography: 3x3, image pixels (undistorted) -> floor metres.
+        camera_height: camera above the floor [m] (for the marker-height correction), or None.
+        camera_foot: the floor point under the camera, world frame [m].
+        marker_height: marker above the floor [m].
+        camera_matrix, distortion: OpenCV intrinsics for undistortion, or None.
+    """
+
+    homography: FloatArray
+    camera_height: float | None = None
+    camera_foot: tuple[float, float] = (0.0, 0.0)
+    marker_height: float = 0.0
+    camera_matrix: FloatArray | None = None
+    distortion: FloatArray | None = None
+    _inverse: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        h = np.asarray(self.homography, dtype=float)
+        if h.shape != (3, 3) or not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-15:
+            raise CalibrationError('homography must be a finite, invertible 3x3 matrix')
+        object.__setattr__(self, 'homography', h)
+        object.__setattr__(self, '_inverse', np.linalg.inv(h))
+        if self.camera_height is not None and not self.camera_height > self.marker_height >= 0:
+            raise CalibrationError('camera_height must be above marker_height >= 0')
+
+    @classmethod
+    def from_points(cls, pixels: ArrayLike, world: ArrayLike, **kwargs: Any) -> FloorCalibration:
+        """From >= 4 surveyed points: pixel (u, v) and world (x, y) [m] of each."""
+        px = np.asarray(pixels, dtype=float).reshape(-1, 2)
+        wd = np.asarray(world, dtype=float).reshape(-1, 2)
+        if len(px) < 4 or len(px) != len(wd):
+            raise CalibrationError(f'need at least 4 pixel/world point pairs, got {len(px)} and {len(wd)}')
+        homography, _ = cv2.findHomography(px, wd, 0)
+        if homography is None:
+            raise CalibrationError('the points do not determine a homography (collinear?)')
+        return cls(homography, **kwargs)
+
+    @classmethod
+    def for_arena(cls, width_px: int, height_px: int, metres_per_pixel: float) -> FloorCalibration:
+        """The ideal camera of the paper's scenarios: pixel (u, v) = world (x, H - y) / mpp."""
+        s = metres_per_pixel
+        return cls(np.array([[s, 0.0, 0.0], [0.0, -s, height_px * s], [0.0, 0.0, 1.0]]))
+
+    def to_world(self, pixels: ArrayLike) -> FloatArray:
+        """Floor points (..., 2) [m] of image points (..., 2) [px] of markers at ``marker_height``."""
+        px = np.asarray(pixels, dtype=float)
+        flat = px.reshape(-1, 1, 2)
+        if self.camera_matrix is not None:
+            flat = cv2.undistortPoints(flat, self.camera_matrix, self.distortion, P=self.camera_matrix)
+        world = cv2.perspectiveTransform(flat, self.homography).reshape(px.shape)
+        if self.camera_height is not None and self.marker_height:
+            foot = np.asarray(self.camera_foot)
+            world = foot + (world - foot) * (self.camera_height - self.marker_height) / self.camera_height
+        return world
+
+    def to_pixels(self, world: ArrayLike) -> FloatArray:
+        """Image points (..., 2) [px] where markers at ``marker_height`` over floor points (..., 2) appear."""
+        wd = np.asarray(world, dtype=float)
+        if self.camera_height is not None and self.marker_height:
+            foot = np.asarray(self.camera_foot)
+            wd = foot + (wd - foot) * self.camera_height / (self.camera_height - self.marker_height)
+        px = cv2.perspectiveTransform(wd.reshape(-1, 1, 2), self._inverse).reshape(wd.shape)
+        if self.camera_matrix is not None:
+            raise CalibrationError('to_pixels with lens distortion is not supported (render undistorted frames)')
+        return px
+
+    def pose_to_world(self, u: float, v: float, image_heading: float, lever: float = 10.0) -> FloatArray:
+        """World pose (x, y, yaw) of a marker at pixel (u, v) whose x axis points along
+        ``(cos a, -sin a)`` in the image (``image_heading`` a, counter-clockwise as seen)."""
+        ahead = (u + lever * math.cos(image_heading), v - lever * math.sin(image_heading))
+        centre, front = self.to_world(np.array([[u, v], ahead]))
+        return np.array([centre[0], centre[1], math.atan2(front[1] - centre[1], front[0] - centre[0])])
+
+    def pose_to_pixels(self, pose: ArrayLike, lever: float = 0.01) -> tuple[float, float, float]:
+        """Pixel (u, v) and image heading of a world pose (inverse of :meth:`pose_to_world`)."""
+        x, y, yaw = (float(c) for c in np.asarray(pose, dtype=float))
+        centre, front = self.to_pixels(np.array([[x, y], [x + lever * math.cos(yaw), y + lever * math.sin(yaw)]]))
+        return float(centre[0]), float(centre[1]), math.atan2(-(front[1] - centre[1]), front[0] - centre[0])
+
+
+def load_calibration(path: str | Path) -> FloorCalibration:
+    """A calibration YAML: ``pixels`` and ``world`` point lists, optional ``camera_height``,
+    ``camera_foot``, ``marker_height`` [m], ``camera_matrix`` (3x3), ``distortion`` (list)."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise CalibrationError(f'{path}: cannot read: {exc}') from None
+    allowed = {'pixels', 'world', 'camera_height', 'camera_foot', 'marker_height', 'camera_matrix', 'distortion'}
+    if not isinstance(raw, dict):
+        raise CalibrationError(f'{path}: (top level): must be a mapping')
+    for key in raw:
+        if key not in allowed:
+            raise CalibrationError(f'{path}: {key}: unknown key (allowed: {", ".join(sorted(allowed))})')
+    for key in ('pixels', 'world'):
+        if key not in raw:
+            raise CalibrationError(f'{path}: {key}: missing')
+    try:
+        return FloorCalibration.from_points(
+            raw['pixels'], raw['world'], camera_height=raw.get('camera_height'),
+            camera_foot=tuple(raw.get('camera_foot', (0.0, 0.0))), marker_height=float(raw.get('marker_height', 0.0)),
+            camera_matrix=None if raw.get('camera_matrix') is None else np.asarray(raw['camera_matrix'], dtype=float),
+            distortion=None if raw.get('distortion') is None else np.asarray(raw['distortion'], dtype=float))
+    except (CalibrationError, ValueError, TypeError) as exc:
+        raise CalibrationError(f'{path}: {exc}') from None

@@ -1,0 +1,51 @@
+import math
+
+import numpy as np
+import pytest
+
+from iocs_vision.calibration import CalibrationError, FloorCalibration, load_calibration
+
+ARENA = FloorCalibration.for_arena(640, 480, 0.0025)
+
+
+def test_arena_camera_has_y_up_and_metres():
+    assert ARENA.to_world([[0.0, 480.0]]) == pytest.approx(np.array([[0.0, 0.0]]))
+    assert ARENA.to_world([[640.0, 0.0]]) == pytest.approx(np.array([[1.6, 1.2]]))
+
+
+def test_round_trip_of_points_and_poses():
+    world = np.array([[0.3, 0.2], [1.1, 0.9], [0.8, 0.6]])
+    assert ARENA.to_world(ARENA.to_pixels(world)) == pytest.approx(world)
+    for yaw in (0.0, 0.7, -2.5, math.pi / 2):
+        u, v, a = ARENA.pose_to_pixels([0.5, 0.4, yaw])
+        assert ARENA.pose_to_world(u, v, a) == pytest.approx([0.5, 0.4, yaw], abs=1e-9)
+    # Counter-clockwise in the world is counter-clockwise as seen in the image (y flipped back).
+    assert ARENA.pose_to_pixels([0.5, 0.4, math.pi / 2])[2] == pytest.approx(math.pi / 2)
+
+
+def test_homography_from_surveyed_points_equals_the_ideal_camera():
+    pixels = [[0, 480], [640, 480], [640, 0], [0, 0], [320, 240]]
+    world = [[0, 0], [1.6, 0], [1.6, 1.2], [0, 1.2], [0.8, 0.6]]
+    cal = FloorCalibration.from_points(pixels, world)
+    assert cal.homography / cal.homography[2, 2] == pytest.approx(ARENA.homography, abs=1e-6)  # float32 inside OpenCV
+
+
+def test_marker_height_correction():
+    # Camera 2 m above (0.8, 0.6); a marker 5 cm up at 1 m from the foot appears 2.56 % farther out.
+    cal = FloorCalibration(ARENA.homography, camera_height=2.0, camera_foot=(0.8, 0.6), marker_height=0.05)
+    seen = ARENA.to_world(cal.to_pixels([[1.8, 0.6]]))
+    assert seen[0, 0] - 0.8 == pytest.approx(1.0 * 2.0 / 1.95)
+    assert cal.to_world(cal.to_pixels([[1.8, 0.6]])) == pytest.approx(np.array([[1.8, 0.6]]))
+
+
+def test_bad_calibrations(tmp_path):
+    with pytest.raises(CalibrationError, match='at least 4'):
+        FloorCalibration.from_points([[0, 0]] * 3, [[0, 0]] * 3)
+    with pytest.raises(CalibrationError, match='invertible'):
+        FloorCalibration(np.zeros((3, 3)))
+    path = tmp_path / 'cal.yaml'
+    path.write_text('pixels: [[0, 0], [1, 0], [1, 1], [0, 1]]\nworld: [[0, 0], [1, 0], [1, 1], [0, 1]]\nzoom: 2\n')
+    with pytest.raises(CalibrationError, match='zoom: unknown key'):
+        load_calibration(path)
+    path.write_text('pixels: [[0, 0], [1, 0], [1, 1], [0, 1]]\nworld: [[0, 0], [1, 0], [1, 1], [0, 1]]\n')
+    assert load_calibration(path).to_world([[0.5, 0.5]]) == pytest.approx(np.array([[0.5, 0.5]]))
