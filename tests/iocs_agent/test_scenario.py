@@ -101,3 +101,13 @@ def test_resolved_copy_is_self_contained(scenario_path, tmp_path):
     assert isinstance(data['gains'], dict) and isinstance(data['robot'], dict)
     again = load_scenario(out)
     assert again.control == sc.control and again.formation.edges == sc.formation.edges
+
+
+def test_initial_draw_with_a_minimum_separation(scenario_path):
+    sc = load_scenario(scenario_path)
+    poses = sc.initial.draw(6, rounds=20, min_separation=0.2)
+    gaps = np.linalg.norm(poses[:, :, None, :2] - poses[:, None, :, :2], axis=-1)
+    assert np.all(gaps[:, ~np.eye(6, dtype=bool)] >= 0.2)
+    assert np.array_equal(poses, sc.initial.draw(6, rounds=20, min_separation=0.2))
+    with pytest.raises(ScenarioError, match='cannot place'):
+        sc.initial.draw(6, min_separation=5.0)

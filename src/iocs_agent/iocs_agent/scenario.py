@@ -53,12 +53,28 @@ class InitialConditions:
     leader_heading: float
     poses: FloatArray | None = None
 
-    def draw(self, num_agents: int, rounds: int | None = None, seed: int | None = None) -> FloatArray:
+    def draw(self, num_agents: int, rounds: int | None = None, seed: int | None = None,
+             min_separation: float = 0.0) -> FloatArray:
         """Initial poses (N, 3), or (rounds, N, 3) when ``rounds`` is given; world frame, m and rad.
 
         Positions are uniform in the ranges, headings uniform in [-pi, pi), the leader's heading is
         ``leader_heading``. Explicit ``poses`` are returned as they are (repeated over rounds).
+        ``min_separation`` [m] > 0 redraws until no two robots are closer (the paper's point robots
+        may overlap; real ones and their camera markers may not); the default keeps the paper's draw.
         """
+        if min_separation > 0 and self.poses is None:
+            rng = np.random.default_rng(self.seed if seed is None else seed)
+            out = []
+            for _ in range(1 if rounds is None else rounds):
+                for _attempt in range(10_000):
+                    candidate = self.draw(num_agents, seed=int(rng.integers(2**31)))
+                    gaps = np.linalg.norm(candidate[:, None, :2] - candidate[None, :, :2], axis=-1)
+                    if np.all(gaps[np.triu_indices(num_agents, 1)] >= min_separation):
+                        out.append(candidate)
+                        break
+                else:
+                    raise ScenarioError(f'cannot place {num_agents} robots {min_separation} m apart in the ranges')
+            return out[0] if rounds is None else np.array(out)
         if self.poses is not None:
             poses = np.array(self.poses, dtype=float)
             return poses if rounds is None else np.repeat(poses[None], rounds, axis=0)

@@ -14,6 +14,8 @@ Parameters:
     scenario_file (str): the scenario YAML. Required.
     autostart (bool, default false): start without waiting for ``/sim/start``.
     seed (int, default -1): initial-pose seed; -1 keeps the scenario's ``initial.seed``.
+    pose_prefix (str, default ''): ``/sim/truth`` publishes the true poses there, for a rendered
+        camera, while the vision node publishes ``/agent_<i>/pose``.
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ class SimNode(Node):
             description='start without /sim/start once every agent is matched'))
         self.declare_parameter('seed', -1, ParameterDescriptor(
             description='initial-pose seed; -1 keeps the scenario seed'))
+        self.declare_parameter('min_separation', 0.0, ParameterDescriptor(
+            description='redraw the initial poses until robots are this far apart [m] (0: paper draw)'))
+        self.declare_parameter('pose_prefix', '', ParameterDescriptor(
+            description='prefix of the pose topics (/sim/truth when a rendered camera and the vision node '
+                        'publish /agent_<i>/pose)'))
         path = str(self.get_parameter('scenario_file').value)
         if not path:
             raise ScenarioError('parameter scenario_file is not set')
@@ -61,7 +68,8 @@ class SimNode(Node):
         self.mode = sc.run.mode
         self.dt = sc.control.dt
         self.dt_ns = int(round(self.dt * 1e9))
-        self.poses = sc.initial.draw(self.n, seed=None if seed < 0 else seed)
+        self.poses = sc.initial.draw(self.n, seed=None if seed < 0 else seed,
+                                     min_separation=float(self.get_parameter('min_separation').value))
         self.limits = sc.robot if sc.run.sim_saturation else None
         self.total_ticks = sc.formation.phases[-1].start_tick + sc.run.max_ticks
         self.tick = 0
@@ -74,7 +82,8 @@ class SimNode(Node):
 
         pub_events = topics.no_pub_events()
         self.pose_pubs = [
-            self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos(self.mode),
+            self.create_publisher(PoseStamped, str(self.get_parameter('pose_prefix').value) + topics.pose_topic(i),
+                                  topics.publisher_qos(self.mode),
                                   event_callbacks=pub_events)
             for i in range(self.n)
         ]

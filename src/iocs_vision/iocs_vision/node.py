@@ -1,0 +1,236 @@
+"""The vision node (camera -> marker poses) and the rendered camera of the simulation loop.
+
+VisionNode parameters:
+    scenario_file (str): number of agents, metres per pixel and arena (the ideal top-view camera
+        of the paper's scenarios) unless ``calibration_file`` is given. Required.
+    calibration_file (str, default ''): a floor calibration YAML (calibration.load_calibration).
+    detector (str, orb|aruco, default orb); marker_size_px (int, default 40).
+    source (str, default 'topic'): 'topic' (sensor_msgs/Image on ``image_topic``), a camera index
+        ('0'), or a video file / URL for cv2.VideoCapture.
+    image_topic (str, default /camera/image_raw).
+
+Publishes ``/agent_<i>/pose`` (world frame, metres, stamped with the frame's time) for every marker
+found in a frame (a lost marker gets no pose), and ``/vision/diagnostics`` (found/lost per agent,
+processing latency). Bad frames and a camera that stops are logged and the node keeps running.
+
+RenderedCameraNode renders frames from the simulator's ground-truth poses (``/sim/truth/agent_<i>/pose``)
+and publishes them on ``/camera/image_raw`` (mono8), stamped with the poses' time.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from iocs_agent import topics
+from iocs_agent.conversions import msg_to_pose, ns_to_stamp, pose_to_msg, stamp_to_ns
+from iocs_agent.scenario import load_scenario
+from iocs_agent.spin import NODE_DEFAULTS, run_node
+from iocs_vision.calibration import FloorCalibration, load_calibration
+from iocs_vision.detect import ArucoDetector, OrbDetector, check_frame
+from iocs_vision.markers import aruco_template, orb_template
+from iocs_vision.render import Look, render
+
+IMAGE_TOPIC = '/camera/image_raw'
+TRUTH_PREFIX = '/sim/truth'
+
+
+def truth_topic(agent: int) -> str:
+    return f'{TRUTH_PREFIX}{topics.pose_topic(agent)}'
+
+
+def image_to_array(msg: Image) -> np.ndarray:
+    """A sensor_msgs/Image (mono8, bgr8 or rgb8) as a numpy array; ValueError otherwise."""
+    channels = {'mono8': 1, 'bgr8': 3, 'rgb8': 3}.get(msg.encoding)
+    if channels is None:
+        raise ValueError(f'unsupported image encoding {msg.encoding!r} (mono8, bgr8, rgb8)')
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    if msg.height * msg.step != data.size or msg.step < msg.width * channels:
+        raise ValueError(f'image of {msg.width}x{msg.height} with step {msg.step} has {data.size} bytes')
+    rows = data.reshape(msg.height, msg.step)[:, :msg.width * channels]
+    image = rows.reshape(msg.height, msg.width, channels) if channels > 1 else rows
+    return image[..., ::-1].copy() if msg.encoding == 'rgb8' else image
+
+
+def array_to_image(frame: np.ndarray, stamp_ns: int) -> Image:
+    msg = Image()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = 'camera'
+    msg.height, msg.width = frame.shape[:2]
+    msg.encoding = 'mono8'
+    msg.step = msg.width
+    msg.data = frame.tobytes()
+    return msg
+
+
+class VisionNode(Node):
+    """Marker poses from a top-view camera."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__('iocs_vision', **{**NODE_DEFAULTS, **node_kwargs})
+        d = ParameterDescriptor
+        self.declare_parameter('scenario_file', '', d(description='scenario YAML (agents, scale)'))
+        self.declare_parameter('calibration_file', '', d(description='floor calibration YAML'))
+        self.declare_parameter('detector', 'orb', d(description='orb or aruco'))
+        self.declare_parameter('marker_size_px', 40, d(description='marker side in the image [px]'))
+        self.declare_parameter('source', 'topic', d(description="'topic', a camera index, or a video file/URL"))
+        self.declare_parameter('image_topic', IMAGE_TOPIC, d(description='sensor_msgs/Image input'))
+        path = str(self.get_parameter('scenario_file').value)
+        if not path:
+            raise ValueError('parameter scenario_file is not set')
+        sc = load_scenario(path)
+        self.n = sc.num_agents
+        cal_file = str(self.get_parameter('calibration_file').value)
+        self.calibration = (load_calibration(cal_file) if cal_file else FloorCalibration.for_arena(
+            int(round(sc.arena.width / sc.metres_per_pixel)), int(round(sc.arena.height / sc.metres_per_pixel)),
+            sc.metres_per_pixel))
+        size = int(self.get_parameter('marker_size_px').value)
+        kind = str(self.get_parameter('detector').value)
+        if kind == 'orb':
+            self.detector: Any = OrbDetector([orb_template(i, size) for i in range(self.n)])
+        elif kind == 'aruco':
+            self.detector = ArucoDetector(self.n)
+        else:
+            raise ValueError(f"detector must be orb or aruco, got {kind!r}")
+        self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos('free'))
+                          for i in range(self.n)]
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/vision/diagnostics', 10)
+        self.predictions: dict[int, tuple[float, float]] = {}
+        self.found_count = np.zeros(self.n, dtype=int)
+        self.frames = 0
+        self.latency_ms = float('nan')
+        self._stop = threading.Event()
+        source = str(self.get_parameter('source').value)
+        if source == 'topic':
+            self.create_subscription(Image, str(self.get_parameter('image_topic').value), self._on_image,
+                                     topics.subscriber_qos('free'))
+        else:
+            self._capture = threading.Thread(target=self._capture_loop, args=(source,), daemon=True)
+            self._capture.start()
+        self.create_timer(1.0, self._diagnostics)
+        self.get_logger().info(f'{kind} detector for {self.n} agents, source {source}')
+
+    def process(self, frame: np.ndarray, stamp_ns: int) -> dict[int, np.ndarray]:
+        """Detect, convert to the world frame and publish; returns the world poses found."""
+        start = time.perf_counter()
+        try:
+            frame = check_frame(frame)
+        except ValueError as exc:
+            self.get_logger().error(f'bad frame: {exc}', throttle_duration_sec=5.0)
+            return {}
+        hits = self.detector.detect(frame, self.predictions)
+        self.predictions = {i: (h.u, h.v) for i, h in hits.items()}
+        poses = {}
+        for agent, hit in hits.items():
+            pose = self.calibration.pose_to_world(hit.u, hit.v, hit.heading)
+            poses[agent] = pose
+            self.pose_pubs[agent].publish(pose_to_msg(pose, stamp_ns))
+            self.found_count[agent] += 1
+        self.frames += 1
+        self.latency_ms = (time.perf_counter() - start) * 1e3
+        return poses
+
+    def _on_image(self, msg: Image) -> None:
+        try:
+            frame = image_to_array(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'bad image: {exc}', throttle_duration_sec=5.0)
+            return
+        self.process(frame, stamp_to_ns(msg.header.stamp))
+
+    def _capture_loop(self, source: str) -> None:
+        import cv2
+
+        target: int | str = int(source) if source.isdigit() else source
+        while not self._stop.is_set():
+            capture = cv2.VideoCapture(target)
+            if not capture.isOpened():
+                self.get_logger().error(f'cannot open camera/video {source!r}; retrying in 2 s',
+                                        throttle_duration_sec=10.0)
+                self._stop.wait(2.0)
+                continue
+            while not self._stop.is_set():
+                ok, frame = capture.read()
+                if not ok:
+                    self.get_logger().error(f'camera/video {source!r} stopped delivering frames; reopening')
+                    break
+                self.process(frame, self.get_clock().now().nanoseconds)
+            capture.release()
+            self._stop.wait(1.0)
+
+    def _diagnostics(self) -> None:
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name='iocs_vision', message=f'{self.frames} frames')
+        status.values = [KeyValue(key='latency_ms', value=f'{self.latency_ms:.2f}')] + [
+            KeyValue(key=f'agent_{i}', value='found' if i in self.predictions else 'lost') for i in range(self.n)]
+        if len(self.predictions) < self.n:
+            status.level = DiagnosticStatus.WARN
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(msg)
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+
+class RenderedCameraNode(Node):
+    """Frames of the simulator's true poses: markers on the robots, noise, blur, lighting."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__('iocs_camera', **{**NODE_DEFAULTS, **node_kwargs})
+        d = ParameterDescriptor
+        self.declare_parameter('scenario_file', '', d(description='scenario YAML'))
+        self.declare_parameter('detector', 'orb', d(description='which markers to draw: orb or aruco'))
+        self.declare_parameter('marker_size_px', 40, d(description='marker side [px]'))
+        self.declare_parameter('noise', 4.0, d(description='Gaussian noise sigma [grey levels]'))
+        self.declare_parameter('blur', 0, d(description='motion blur kernel [px]'))
+        self.declare_parameter('gradient', 30.0, d(description='lighting gradient across the frame'))
+        sc = load_scenario(str(self.get_parameter('scenario_file').value))
+        self.n = sc.num_agents
+        self.size = (int(round(sc.arena.width / sc.metres_per_pixel)),
+                     int(round(sc.arena.height / sc.metres_per_pixel)))
+        self.calibration = FloorCalibration.for_arena(*self.size, sc.metres_per_pixel)
+        size = int(self.get_parameter('marker_size_px').value)
+        make = orb_template if self.get_parameter('detector').value == 'orb' else aruco_template
+        self.templates = [make(i, size) for i in range(self.n)]
+        self.look = Look(noise=float(self.get_parameter('noise').value), blur=int(self.get_parameter('blur').value),
+                         gradient=float(self.get_parameter('gradient').value))
+        self.rng = np.random.default_rng(0)
+        self.pending: dict[int, dict[int, np.ndarray]] = {}
+        self.image_pub = self.create_publisher(Image, IMAGE_TOPIC, topics.publisher_qos('free'))
+        for i in range(self.n):
+            self.create_subscription(PoseStamped, truth_topic(i), lambda m, i=i: self._on_truth(i, m),
+                                     topics.publisher_qos('free'))
+
+    def _on_truth(self, agent: int, msg: PoseStamped) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        slot = self.pending.setdefault(stamp, {})
+        slot[agent] = msg_to_pose(msg)
+        if len(slot) == self.n:
+            for old in [s for s in self.pending if s <= stamp]:
+                del self.pending[old]
+            poses = np.array([slot[i] for i in range(self.n)])
+            frame, _ = render(poses, self.templates, self.calibration, self.size, self.look, self.rng)
+            self.image_pub.publish(array_to_image(frame, stamp))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``python -m iocs_vision.node --ros-args -p scenario_file:=FILE [-p source:=0]``."""
+    return run_node(VisionNode, 'iocs-vision', args)
+
+
+def camera_main(args: list[str] | None = None) -> int:
+    """``python -m iocs_vision.camera --ros-args -p scenario_file:=FILE``."""
+    return run_node(RenderedCameraNode, 'iocs-camera', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

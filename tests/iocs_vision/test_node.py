@@ -1,0 +1,106 @@
+"""The vision node with real rclpy: frames in, world poses out; the rendered camera; bad frames."""
+
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from conftest import SCENARIOS
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image
+
+from iocs_agent import topics
+from iocs_agent.conversions import msg_to_pose, pose_to_msg
+from iocs_vision.calibration import FloorCalibration
+from iocs_vision.markers import orb_template
+from iocs_vision.node import IMAGE_TOPIC, RenderedCameraNode, VisionNode, array_to_image, image_to_array, truth_topic
+from iocs_vision.render import Look, render
+
+POSES = np.array([[0.4, 0.4, 0.3], [1.0, 0.8, -2.0], [1.2, 0.3, 1.5], [0.5, 0.9, 3.0]])
+
+
+@pytest.fixture
+def graph(domain_id):
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    nodes = []
+    executor = SingleThreadedExecutor(context=ctx)
+    yield ctx, nodes, executor
+    executor.shutdown()
+    for node in nodes:
+        node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(executor, condition, seconds=10.0):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not condition():
+        executor.spin_once(timeout_sec=0.02)
+    return condition()
+
+
+def test_vision_node_turns_frames_into_world_poses(graph):
+    ctx, nodes, executor = graph
+    scenario = str(SCENARIOS / 'paper_static.yaml')
+    vision = VisionNode(context=ctx, parameter_overrides=[Parameter('scenario_file', value=scenario)])
+    feeder = rclpy.create_node('feeder', context=ctx)
+    nodes += [vision, feeder]
+    executor.add_node(vision)
+    executor.add_node(feeder)
+    got = {}
+    for i in range(4):
+        feeder.create_subscription(PoseStamped, topics.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
+    image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, 10)
+    frame, _ = render(POSES, [orb_template(i, 40) for i in range(4)], FloorCalibration.for_arena(640, 480, 0.0025),
+                      look=Look(noise=4), rng=np.random.default_rng(1))
+    stamp = 123_456_789_000
+    assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, stamp)) or True) and len(got) == 4)
+    for i, msg in got.items():
+        pose = msg_to_pose(msg)
+        assert pose[:2] == pytest.approx(POSES[i, :2], abs=0.004)  # 1.6 px
+        assert abs(np.remainder(pose[2] - POSES[i, 2] + np.pi, 2 * np.pi) - np.pi) < 0.05
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamp
+        assert msg.header.frame_id == 'world'
+    # Bad frames are logged and skipped; the node keeps going.
+    bad = Image(height=10, width=10, encoding='mono16', step=20, data=bytes(200))
+    image_pub.publish(bad)
+    broken = array_to_image(frame, stamp)
+    broken.data = bytes(10)
+    image_pub.publish(broken)
+    frames = vision.frames
+    assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, stamp + 1)) or True)
+                      and vision.frames > frames)
+
+
+def test_rendered_camera_draws_the_true_poses(graph):
+    ctx, nodes, executor = graph
+    scenario = str(SCENARIOS / 'paper_static.yaml')
+    camera = RenderedCameraNode(context=ctx, parameter_overrides=[Parameter('scenario_file', value=scenario)])
+    feeder = rclpy.create_node('feeder', context=ctx)
+    nodes += [camera, feeder]
+    executor.add_node(camera)
+    executor.add_node(feeder)
+    images = []
+    feeder.create_subscription(Image, IMAGE_TOPIC, images.append, 10)
+    pubs = [feeder.create_publisher(PoseStamped, truth_topic(i), topics.publisher_qos('free')) for i in range(4)]
+
+    def publish():
+        for i, pub in enumerate(pubs):
+            pub.publish(pose_to_msg(POSES[i], 5_000_000))
+        return True
+    assert spin_until(executor, lambda: publish() and images)
+    frame = image_to_array(images[0])
+    assert frame.shape == (480, 640) and images[0].header.stamp.nanosec == 5_000_000
+    u, v = FloorCalibration.for_arena(640, 480, 0.0025).to_pixels(POSES[0, :2])
+    assert frame[int(v) - 25:int(v) + 25, int(u) - 25:int(u) + 25].std() > 40  # a marker is drawn there
+
+
+def test_image_conversion_refuses_bad_images():
+    with pytest.raises(ValueError, match='encoding'):
+        image_to_array(Image(height=1, width=1, encoding='32FC1', step=4, data=bytes(4)))
+    with pytest.raises(ValueError, match='bytes'):
+        image_to_array(Image(height=2, width=2, encoding='mono8', step=2, data=bytes(3)))
+    rgb = Image(height=1, width=2, encoding='rgb8', step=6, data=bytes([1, 2, 3, 4, 5, 6]))
+    assert image_to_array(rgb).tolist() == [[[3, 2, 1], [6, 5, 4]]]
