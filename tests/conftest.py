@@ -49,6 +49,16 @@ def processes_mentioning(marker: str) -> list[int]:
     return out
 
 
+def spin_until(executor, condition, seconds: float = 10.0) -> bool:
+    """Spin ``executor`` until ``condition()`` holds or ``seconds`` pass; returns the condition."""
+    import time
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not condition():
+        executor.spin_once(timeout_sec=0.02)
+    return bool(condition())
+
+
 @pytest.fixture
 def spawn() -> Iterator[list[subprocess.Popen]]:
     """Processes a test starts; all are ended when it finishes, also when it fails."""

@@ -1,12 +1,12 @@
 """The live view with real rclpy: markers on /iocs/markers and the web page's scene over HTTP."""
 
 import json
-import time
 import urllib.request
 
 import numpy as np
 import pytest
 import rclpy
+from conftest import spin_until
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -37,12 +37,6 @@ def graph(domain_id):
     feeder.destroy_node()
     rclpy.try_shutdown(context=ctx)
 
-
-def spin_until(executor, condition, seconds=10.0):
-    end = time.monotonic() + seconds
-    while time.monotonic() < end and not condition():
-        executor.spin_once(timeout_sec=0.02)
-    return condition()
 
 
 def test_view_draws_what_the_agents_publish(graph):

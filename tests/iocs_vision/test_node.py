@@ -1,11 +1,10 @@
 """The vision node with real rclpy: frames in, world poses out; the rendered camera; bad frames."""
 
-import time
 
 import numpy as np
 import pytest
 import rclpy
-from conftest import SCENARIOS
+from conftest import SCENARIOS, spin_until
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -33,12 +32,6 @@ def graph(domain_id):
         node.destroy_node()
     rclpy.try_shutdown(context=ctx)
 
-
-def spin_until(executor, condition, seconds=10.0):
-    end = time.monotonic() + seconds
-    while time.monotonic() < end and not condition():
-        executor.spin_once(timeout_sec=0.02)
-    return condition()
 
 
 def test_vision_node_turns_frames_into_world_poses(graph):
