@@ -15,8 +15,11 @@ setup:
 run: setup
 	@$(ROS_ENV) $(VENV)/bin/iocs run $(SCENARIO) $(RUN_ARGS)
 
+# After the tests, Fast DDS shared-memory segments left by processes the tests killed on purpose
+# (SIGKILL tests) are removed; `fastdds shm clean` only touches segments no process holds.
 test: setup
-	@$(ROS_ENV) $(PY) -m pytest $(TEST_ARGS)
+	@$(ROS_ENV) $(PY) -m pytest $(TEST_ARGS); rc=$$?; \
+	  PATH=$(VENV)/bin:$$PATH fastdds shm clean >/dev/null 2>&1 || true; exit $$rc
 
 lint: setup
 	@$(PY) -m ruff check src tests bench
