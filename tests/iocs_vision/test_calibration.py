@@ -49,3 +49,11 @@ def test_bad_calibrations(tmp_path):
         load_calibration(path)
     path.write_text('pixels: [[0, 0], [1, 0], [1, 1], [0, 1]]\nworld: [[0, 0], [1, 0], [1, 1], [0, 1]]\n')
     assert load_calibration(path).to_world([[0.5, 0.5]]) == pytest.approx(np.array([[0.5, 0.5]]))
+
+
+def test_view_with_a_margin_keeps_the_box_in_the_image():
+    cal = FloorCalibration.for_view((-0.1, -0.1), (1.7, 1.3), 640, 480)
+    corners = cal.to_pixels(np.array([[-0.1, -0.1], [1.7, 1.3]]))
+    assert np.all(corners >= -1e-6) and np.all(corners[:, 0] <= 640 + 1e-6) and np.all(corners[:, 1] <= 480 + 1e-6)
+    assert cal.to_world(cal.to_pixels(np.array([[0.3, 0.4]]))) == pytest.approx(np.array([[0.3, 0.4]]))
+    assert cal.pose_to_pixels([0.8, 0.6, 0.0])[:2] == pytest.approx((320.0, 240.0))

@@ -74,6 +74,18 @@ class FloorCalibration:
         s = metres_per_pixel
         return cls(np.array([[s, 0.0, 0.0], [0.0, -s, height_px * s], [0.0, 0.0, 1.0]]))
 
+    @classmethod
+    def for_view(cls, lower: tuple[float, float], upper: tuple[float, float], width_px: int,
+                 height_px: int) -> FloorCalibration:
+        """An ideal top-view camera whose image is centred on the floor box ``lower``-``upper`` [m],
+        with one scale (m/px) on both axes so that the whole box is in view."""
+        span_x, span_y = upper[0] - lower[0], upper[1] - lower[1]
+        if not (span_x > 0 and span_y > 0):
+            raise CalibrationError(f'empty view box {lower} - {upper}')
+        s = max(span_x / width_px, span_y / height_px)
+        cx, cy = (lower[0] + upper[0]) / 2, (lower[1] + upper[1]) / 2
+        return cls(np.array([[s, 0.0, cx - s * width_px / 2], [0.0, -s, cy + s * height_px / 2], [0.0, 0.0, 1.0]]))
+
     def to_world(self, pixels: ArrayLike) -> FloatArray:
         """Floor points (..., 2) [m] of image points (..., 2) [px] of markers at ``marker_height``."""
         px = np.asarray(pixels, dtype=float)

@@ -48,6 +48,14 @@ def truth_topic(agent: int) -> str:
     return f'{TRUTH_PREFIX}{topics.pose_topic(agent)}'
 
 
+def scenario_camera(arena: Any, metres_per_pixel: float, margin: float) -> tuple[FloorCalibration, tuple[int, int]]:
+    """The ideal camera of a scenario: the arena's pixel size, seeing ``margin`` [m] beyond each edge."""
+    size = (int(round(arena.width / metres_per_pixel)), int(round(arena.height / metres_per_pixel)))
+    if margin <= 0:
+        return FloorCalibration.for_arena(*size, metres_per_pixel), size
+    return FloorCalibration.for_view((-margin, -margin), (arena.width + margin, arena.height + margin), *size), size
+
+
 def image_to_array(msg: Image) -> np.ndarray:
     """A sensor_msgs/Image (mono8, bgr8 or rgb8) as a numpy array; ValueError otherwise."""
     channels = {'mono8': 1, 'bgr8': 3, 'rgb8': 3}.get(msg.encoding)
@@ -84,15 +92,16 @@ class VisionNode(Node):
         self.declare_parameter('marker_size_px', 40, d(description='marker side in the image [px]'))
         self.declare_parameter('source', 'topic', d(description="'topic', a camera index, or a video file/URL"))
         self.declare_parameter('image_topic', IMAGE_TOPIC, d(description='sensor_msgs/Image input'))
+        self.declare_parameter('view_margin', 0.0, d(description='ideal camera: floor seen beyond the arena [m]'))
         path = str(self.get_parameter('scenario_file').value)
         if not path:
             raise ValueError('parameter scenario_file is not set')
         sc = load_scenario(path)
         self.n = sc.num_agents
         cal_file = str(self.get_parameter('calibration_file').value)
-        self.calibration = (load_calibration(cal_file) if cal_file else FloorCalibration.for_arena(
-            int(round(sc.arena.width / sc.metres_per_pixel)), int(round(sc.arena.height / sc.metres_per_pixel)),
-            sc.metres_per_pixel))
+        margin = float(self.get_parameter('view_margin').value)
+        self.calibration = (load_calibration(cal_file) if cal_file
+                            else scenario_camera(sc.arena, sc.metres_per_pixel, margin)[0])
         size = int(self.get_parameter('marker_size_px').value)
         kind = str(self.get_parameter('detector').value)
         if kind == 'orb':
@@ -193,11 +202,11 @@ class RenderedCameraNode(Node):
         self.declare_parameter('noise', 4.0, d(description='Gaussian noise sigma [grey levels]'))
         self.declare_parameter('blur', 0, d(description='motion blur kernel [px]'))
         self.declare_parameter('gradient', 30.0, d(description='lighting gradient across the frame'))
+        self.declare_parameter('view_margin', 0.0, d(description='floor seen beyond the arena [m]'))
         sc = load_scenario(str(self.get_parameter('scenario_file').value))
         self.n = sc.num_agents
-        self.size = (int(round(sc.arena.width / sc.metres_per_pixel)),
-                     int(round(sc.arena.height / sc.metres_per_pixel)))
-        self.calibration = FloorCalibration.for_arena(*self.size, sc.metres_per_pixel)
+        self.calibration, self.size = scenario_camera(sc.arena, sc.metres_per_pixel,
+                                                      float(self.get_parameter('view_margin').value))
         size = int(self.get_parameter('marker_size_px').value)
         make = orb_template if self.get_parameter('detector').value == 'orb' else aruco_template
         self.templates = [make(i, size) for i in range(self.n)]
