@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import processes_mentioning
 from mcap.reader import make_reader
@@ -39,7 +40,9 @@ def test_analysis_reports_the_orchestrators_convergence_tick(recorded):
     assert a.summary['latency']['pose_to_command_ms']['n'] > 0
     # psi and the intermediate points come from the agents' own states.
     assert a.run.psi.shape == (a.run.num_ticks, 4)
-    assert abs(a.run.psi[1:, 1]).max() > 0.0
+    # The last recorded tick may have its pose but not yet the states (the run stopped in between).
+    assert np.nanmax(np.abs(a.run.psi[1:, 1])) > 0.0
+    assert np.isfinite(a.run.psi[1:first.converged_tick, 1]).all()
 
 
 def test_analyze_command_writes_summary_figures_and_animation(recorded, tmp_path):
