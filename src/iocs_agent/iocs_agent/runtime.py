@@ -26,6 +26,11 @@ from iocs_agent.law import (
 FloatArray = NDArray[np.float64]
 
 
+def tick_of_stamp(stamp_ns: int, goal_stamp_ns: int, dt: float) -> int:
+    """The tick a stamp [ns] belongs to: ``round((stamp - goal stamp) / dt)``; the one tick rule."""
+    return int(round((stamp_ns - goal_stamp_ns) / (dt * 1e9)))
+
+
 class InputError(ValueError):
     """A message the agent cannot use (unknown agent, NaN values, a tick out of order)."""
 
@@ -92,13 +97,12 @@ class AgentCore:
         self._ticks: dict[int, _Tick] = {}
         self._latest_pose: dict[int, tuple[int, FloatArray]] = {}
         self._latest_state: dict[int, tuple[int, FloatArray, float]] = {}
-        self._dt_ns = params.dt * 1e9
 
     # -- inputs ------------------------------------------------------------------------------
 
     def tick_of(self, stamp_ns: int) -> int:
         """The tick a stamp belongs to."""
-        return int(round((stamp_ns - self.goal_stamp_ns) / self._dt_ns))
+        return tick_of_stamp(stamp_ns, self.goal_stamp_ns, self.params.dt)
 
     def desired_at(self, tick: int) -> FloatArray:
         """Own desired position [m] at ``tick``."""

@@ -15,8 +15,10 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from iocs_agent.formation import Formation, Phase
+from iocs_agent.conversions import msg_to_formation, stamp_to_ns
+from iocs_agent.formation import Formation
 from iocs_agent.geometry import quaternion_to_yaw
+from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, ScenarioError, scenario_from_yaml
 from iocs_bringup.bag import BagError, iocs_typestore
 
@@ -191,19 +193,16 @@ def extract_run(contents: BagContents) -> RunData:
             goal = store.deserialize_cdr(data, 'iocs_msgs/msg/FormationGoal')
     if goal is None:
         raise BagError(f'{contents.path}: no /formation_goal: not a bag of an iocs run, or cut before the start')
-    formation = Formation(
-        num_agents=int(goal.num_agents),
-        edges=tuple(zip(goal.edge_observer.tolist(), goal.edge_observed.tolist(), strict=True)),
-        phases=tuple(Phase(int(p.start_tick), np.array([[q.x, q.y] for q in p.desired]).reshape(-1, 2))
-                     for p in goal.phases),
-        desired_heading=float(goal.desired_heading),
-    )
+    try:
+        formation = msg_to_formation(goal)  # rosbags messages have the fields rclpy's have
+    except ValueError as exc:
+        raise BagError(f'{contents.path}: invalid /formation_goal: {exc}') from None
     dt = float(goal.dt)
-    t0 = int(goal.header.stamp.sec) * 10**9 + int(goal.header.stamp.nanosec)
+    t0 = stamp_to_ns(goal.header.stamp)
     n = formation.num_agents
 
     def tick_of(stamp: Any) -> int:
-        return int(round((int(stamp.sec) * 10**9 + int(stamp.nanosec) - t0) / (dt * 1e9)))
+        return tick_of_stamp(stamp_to_ns(stamp), t0, dt)
 
     poses: dict[tuple[int, int], tuple[FloatArray, int, int]] = {}
     states: dict[tuple[int, int], Any] = {}
@@ -217,7 +216,7 @@ def extract_run(contents: BagContents) -> RunData:
             m = store.deserialize_cdr(data, 'geometry_msgs/msg/PoseStamped')
             q = m.pose.orientation
             k = tick_of(m.header.stamp)
-            stamp = int(m.header.stamp.sec) * 10**9 + int(m.header.stamp.nanosec)
+            stamp = stamp_to_ns(m.header.stamp)
             if k >= 0:
                 poses[(k, agent)] = (np.array([m.pose.position.x, m.pose.position.y,
                                                quaternion_to_yaw(q.x, q.y, q.z, q.w)]), t, stamp)

@@ -29,9 +29,10 @@ from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from iocs_agent import topics
-from iocs_agent.conversions import msg_to_formation, msg_to_pose
+from iocs_agent.conversions import msg_to_formation, msg_to_pose, stamp_to_ns
 from iocs_agent.formation import Formation
 from iocs_agent.geometry import rotate
+from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import ScenarioError, scenario_from_yaml
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
@@ -177,7 +178,7 @@ class LiveViewNode(Node):
         first = self.formation is None
         with self.lock:
             self.formation = formation
-            self.goal_stamp_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            self.goal_stamp_ns = stamp_to_ns(msg.header.stamp)
             self.dt = msg.dt
         if first:
             qos = topics.subscriber_qos('free')  # best effort, newest: matches any pose source
@@ -189,8 +190,7 @@ class LiveViewNode(Node):
         pose = msg_to_pose(msg)
         if not np.all(np.isfinite(pose)):
             return
-        tick = int(round((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec - self.goal_stamp_ns)
-                         / (self.dt * 1e9)))
+        tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.dt)
         with self.lock:
             self.poses[agent] = pose
             self.trails.setdefault(agent, deque(maxlen=self.trail)).append((float(pose[0]), float(pose[1])))

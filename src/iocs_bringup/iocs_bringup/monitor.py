@@ -20,6 +20,7 @@ from iocs_agent.conversions import msg_to_formation, msg_to_pose, stamp_to_ns
 from iocs_agent.formation import Formation, in_box, position_errors
 from iocs_agent.geometry import wrap_angle
 from iocs_agent.law import ControlParams, controlled_point
+from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Arena
 from iocs_msgs.msg import FormationGoal
 
@@ -136,7 +137,6 @@ class MonitorNode(Node):
         super().__init__('iocs_monitor', **node_kwargs)
         self.tracker = tracker
         self.goal_stamp_ns: int | None = None
-        self.dt_ns = tracker.control.dt * 1e9
         self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS,
                                  event_callbacks=topics.no_sub_events())
         qos = topics.subscriber_qos(mode) if mode == 'lockstep' else topics.publisher_qos(mode)
@@ -156,5 +156,5 @@ class MonitorNode(Node):
     def _on_pose(self, agent: int, msg: PoseStamped) -> None:
         if self.goal_stamp_ns is None:
             return
-        tick = int(round((stamp_to_ns(msg.header.stamp) - self.goal_stamp_ns) / self.dt_ns))
+        tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.tracker.control.dt)
         self.tracker.on_pose(agent, tick, msg_to_pose(msg))
