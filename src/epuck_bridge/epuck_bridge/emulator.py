@@ -58,7 +58,8 @@ class EpuckEmulator:
         """Actual step rates [steps/s]: clamped and quantised by the motor timers."""
         if not self.running:
             return 0.0, 0.0
-        return tuple(self._quantise(max(-self.limit, min(self.limit, _signed(c)))) for c in self.commanded)
+        # e-puck2 stores binary speeds unsigned; the motors see them as int16.
+        return tuple(self._quantise(max(-self.limit, min(self.limit, _wrap16(c)))) for c in self.commanded)
 
     def _quantise(self, rate: int) -> float:
         if rate == 0:
@@ -203,11 +204,6 @@ class EpuckEmulator:
         targets = range(8) if led > 9 else [led]
         for k in targets:
             self.leds[k] = 1 - self.leds[k] if state == 2 else int(bool(state))
-
-
-def _signed(value: int) -> int:
-    """e-puck2 keeps binary speeds unsigned; the motors see them as int16."""
-    return _wrap16(value)
 
 
 class PtyRobot:

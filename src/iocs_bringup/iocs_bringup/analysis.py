@@ -73,9 +73,8 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
     tracker = ConvergenceTracker(run.formation, control, box, max_ticks=10**9, arena=sc.arena if sc else None)
     complete = np.all(np.isfinite(run.poses[..., 0]), axis=1)
     for k in np.flatnonzero(complete):
-        wrapped = run.poses[k].copy()
         for i in range(n):
-            tracker.on_pose(i, int(k), wrapped[i])
+            tracker.on_pose(i, int(k), run.poses[k, i])
     desired = np.array([run.formation.desired_at(k) for k in range(ticks)])
     points = controlled_point(control, run.poses)
     pos_err = position_errors(points, desired)
