@@ -235,6 +235,14 @@ class EpuckClient:
             except ReplyTimeoutError:
                 break
             if line.startswith(b'e,'):
+                # The request that failed may still be answered (another e,... line among them):
+                # read until the robot has been quiet for a moment, so no stale reply is left.
+                quiet = max(0.05, self.reply_timeout / 2)
+                while True:
+                    try:
+                        self.read_line(quiet)
+                    except ReplyTimeoutError:
+                        break
                 self.transport.discard_input()
                 return
         self.transport.discard_input()
