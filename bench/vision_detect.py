@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
 """Marker detection on rendered 640x480 frames with ground truth: rate, errors, fps (one core).
 
-For ORB and ArUco, 4 and 6 markers of 40 px, at several noise and blur levels; ORB is measured
-both tracking (window around the previous pose) and acquiring (full frame).
+For ORB and ArUco, 4 and 6 markers of 40 px and of 30 px (an e-puck's 74 mm body at 2.5 mm/px), at
+several noise and blur levels; ORB is measured both tracking (window around the previous pose) and
+acquiring (no prediction: windows around marker-like blobs).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
@@ -34,33 +36,33 @@ def scenes(n: int, count: int, rng: np.random.Generator) -> list[np.ndarray]:
 
 def main() -> None:
     cv2.setNumThreads(1)
-    print('detector        N  noise blur  found   pos p50/p95 [px] ([mm])   heading p50/p95 [rad]   fps')
-    for kind, track in (('orb', True), ('orb', False), ('aruco', False)):
-        for n in (4, 6):
-            templates = [orb_template(i, 40) if kind == 'orb' else aruco_template(i, 40) for i in range(n)]
-            detector = OrbDetector(templates) if kind == 'orb' else ArucoDetector(n)
-            for noise, blur in ((0, 0), (4, 0), (8, 5), (15, 9)):
-                rng = np.random.default_rng(7)
-                pos, head, found, total, spent = [], [], 0, 0, 0.0
-                for poses in scenes(n, 40, rng):
-                    frame, truth = render(poses, templates, ARENA, look=Look(noise=noise, blur=blur, gradient=40),
-                                          rng=rng)
-                    predictions = {i: (truth[i, 0] + 3, truth[i, 1] - 3) for i in range(n)} if track else None
-                    start = time.perf_counter()
-                    hits = detector.detect(frame, predictions)
-                    spent += time.perf_counter() - start
-                    for i in range(n):
-                        total += 1
-                        if i in hits:
-                            found += 1
-                            pos.append(math.hypot(hits[i].u - truth[i, 0], hits[i].v - truth[i, 1]))
-                            head.append(abs(math.remainder(hits[i].heading - truth[i, 2], 2 * math.pi)))
-                name = f'{kind}{" track" if track else (" acquire" if kind == "orb" else "")}'
-                p50, p95 = (np.percentile(pos, 50), np.percentile(pos, 95)) if pos else (math.nan, math.nan)
-                h50, h95 = (np.percentile(head, 50), np.percentile(head, 95)) if head else (math.nan, math.nan)
-                print(f'{name:14s} {n:2d} {noise:5d} {blur:4d}  {found / total:6.1%}  {p50:5.2f}/{p95:5.2f} '
-                      f'({p50 * MPP * 1e3:4.1f}/{p95 * MPP * 1e3:4.1f})     {h50:.4f}/{h95:.4f}        '
-                      f'{40 / spent:5.0f}')
+    print('detector       px  N  noise blur  found   pos p50/p95 [px] ([mm])   heading p50/p95 [rad]   fps')
+    variants = (('orb', True), ('orb', False), ('aruco', False))
+    for (kind, track), side, n in itertools.product(variants, (40, 30), (4, 6)):
+        templates = [orb_template(i, side) if kind == 'orb' else aruco_template(i, side) for i in range(n)]
+        detector = OrbDetector(templates) if kind == 'orb' else ArucoDetector(n)
+        for noise, blur in ((0, 0), (4, 0), (8, 5), (15, 9)):
+            rng = np.random.default_rng(7)
+            pos, head, found, total, spent = [], [], 0, 0, 0.0
+            for poses in scenes(n, 40, rng):
+                frame, truth = render(poses, templates, ARENA, look=Look(noise=noise, blur=blur, gradient=40),
+                                      rng=rng)
+                predictions = {i: (truth[i, 0] + 3, truth[i, 1] - 3) for i in range(n)} if track else None
+                start = time.perf_counter()
+                hits = detector.detect(frame, predictions)
+                spent += time.perf_counter() - start
+                for i in range(n):
+                    total += 1
+                    if i in hits:
+                        found += 1
+                        pos.append(math.hypot(hits[i].u - truth[i, 0], hits[i].v - truth[i, 1]))
+                        head.append(abs(math.remainder(hits[i].heading - truth[i, 2], 2 * math.pi)))
+            name = f'{kind}{" track" if track else (" acquire" if kind == "orb" else "")}'
+            p50, p95 = (np.percentile(pos, 50), np.percentile(pos, 95)) if pos else (math.nan, math.nan)
+            h50, h95 = (np.percentile(head, 50), np.percentile(head, 95)) if head else (math.nan, math.nan)
+            print(f'{name:14s} {side:2d} {n:2d} {noise:5d} {blur:4d}  {found / total:6.1%}  {p50:5.2f}/{p95:5.2f} '
+                  f'({p50 * MPP * 1e3:4.1f}/{p95 * MPP * 1e3:4.1f})     {h50:.4f}/{h95:.4f}        '
+                  f'{40 / spent:5.0f}')
 
 
 if __name__ == '__main__':

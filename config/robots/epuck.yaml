@@ -6,3 +6,4 @@ wheel_diameter: 0.041
 steps_per_revolution: 1000
 max_steps_per_second: 1000
 max_wheel_speed: 0.1288
+body_radius: 0.037      # m: the body is 74 mm across (collisions in the simulator, marker size)

@@ -3,7 +3,14 @@ import math
 import numpy as np
 import pytest
 
-from iocs_agent.kinematics import WheelLimits, integrate_unicycle, saturate_twist, twist_to_wheels, wheels_to_twist
+from iocs_agent.kinematics import (
+    WheelLimits,
+    integrate_unicycle,
+    saturate_twist,
+    separate_bodies,
+    twist_to_wheels,
+    wheels_to_twist,
+)
 
 EPUCK = WheelLimits(axle_length=0.053, max_wheel_speed=0.1288)
 
@@ -67,3 +74,34 @@ def test_wheel_limits_validate():
         WheelLimits(axle_length=0.0, max_wheel_speed=1.0)
     with pytest.raises(ValueError, match='max_wheel_speed'):
         WheelLimits(axle_length=0.05, max_wheel_speed=float('nan'))
+
+
+def test_separate_bodies_pushes_overlapping_discs_apart_symmetrically():
+    out = separate_bodies([[0.0, 0.0], [0.05, 0.0], [1.0, 1.0]], radius=0.037)
+    assert out[0] == pytest.approx([-0.012, 0.0]) and out[1] == pytest.approx([0.062, 0.0])
+    assert out[2] == pytest.approx([1.0, 1.0])  # not touching: unchanged
+
+
+def test_separate_bodies_settles_a_crowd_and_keeps_its_centre():
+    rng = np.random.default_rng(4)
+    crowd = rng.uniform(0.0, 0.05, size=(50, 6, 2))  # six e-pucks dropped on a 5 cm square
+    out = separate_bodies(crowd, radius=0.037, iterations=60)
+    gaps = pair_gaps(out)
+    assert gaps.min() >= 2 * 0.037 - 1e-3
+    assert out.mean(axis=1) == pytest.approx(crowd.mean(axis=1))  # pushes are equal and opposite
+
+
+def test_separate_bodies_splits_coincident_discs_and_refuses_bad_input():
+    out = separate_bodies(np.zeros((2, 2)), radius=0.037)
+    assert out.tolist() == [[-0.037, 0.0], [0.037, 0.0]]
+    assert separate_bodies([[0.0, 0.0], [0.01, 0.0]], radius=0.0).tolist() == [[0.0, 0.0], [0.01, 0.0]]
+    with pytest.raises(ValueError, match='radius'):
+        separate_bodies(np.zeros((2, 2)), radius=-1.0)
+    with pytest.raises(ValueError, match=r'\(\.\.\., N, 2\)'):
+        separate_bodies(np.zeros((2, 3)), radius=0.037)
+
+
+def pair_gaps(positions):
+    """Distances (..., pairs) between every pair of robots of positions (..., N, 2)."""
+    first, second = np.triu_indices(positions.shape[-2], 1)
+    return np.linalg.norm(positions[..., first, :] - positions[..., second, :], axis=-1)

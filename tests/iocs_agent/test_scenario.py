@@ -77,6 +77,11 @@ def parse(raw, scenario_path):
     (lambda r: r['control'].__setitem__('iocs', 'yes'), 'control.iocs: must be true or false'),
     (lambda r: r['initial'].__setitem__('poses', [[0, 0, 0]]), 'initial.poses: must have 4 entries'),
     (lambda r: r.__setitem__('gains', 'missing.yaml'), 'gains: cannot read included file'),
+    (lambda r: r['run'].__setitem__('sim_collisions', 'on'), 'run.sim_collisions: must be true or false'),
+    (lambda r: r.__setitem__('robot', {'axle_length': 0.05, 'max_wheel_speed': 0.1, 'body_radius': -0.01}),
+     'robot.body_radius: must not be negative'),
+    (lambda r: (r.__setitem__('robot', {'axle_length': 0.05, 'max_wheel_speed': 0.1}),
+                r['run'].__setitem__('sim_collisions', True)), 'run.sim_collisions: needs robot.body_radius'),
 ])
 def test_bad_scenarios_name_file_and_field(change, field, scenario_path):
     raw = raw_of(scenario_path)
@@ -111,3 +116,9 @@ def test_initial_draw_with_a_minimum_separation(scenario_path):
     assert np.array_equal(poses, sc.initial.draw(6, rounds=20, min_separation=0.2))
     with pytest.raises(ScenarioError, match='cannot place'):
         sc.initial.draw(6, min_separation=5.0)
+
+
+def test_robot_body_and_collisions(scenario_path):
+    sc = load_scenario(scenario_path)
+    assert sc.body_radius == pytest.approx(0.037) and not sc.run.sim_collisions  # the paper's robots are points
+    assert load_scenario(scenario_path, ['run.sim_collisions=true']).run.sim_collisions

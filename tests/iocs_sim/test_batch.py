@@ -66,3 +66,23 @@ def test_single_leader_drives_to_its_goal(scenario_a):
     result = simulate(sc.control, f, np.array([[[0.2, 0.3, 0.0]]]), 2000, sc.run.convergence_box)
     assert result.converged_tick[0] > 0
     assert result.final_poses[0, 0, :2] == pytest.approx([0.8, 0.6], abs=sc.run.convergence_box)
+
+
+def test_colliding_bodies_never_overlap_and_scenario_a_still_converges(scenario_a):
+    sc = scenario_a
+    radius = sc.body_radius
+    start = sc.initial.draw(4, rounds=20, min_separation=2 * radius)
+    result = simulate(sc.control, sc.formation, start, 600, sc.run.convergence_box, body_radius=radius, record=True)
+    positions = result.poses[..., :2]
+    gaps = pair_gaps(positions)
+    assert gaps.min() >= 2 * radius - 1e-3
+    points = simulate(sc.control, sc.formation, start, 600, sc.run.convergence_box, record=True).poses[..., :2]
+    point_gaps = pair_gaps(points)
+    assert point_gaps.min() < radius  # without bodies the robots do drive through each other
+    assert np.mean(result.converged_tick > 0) >= 0.95
+
+
+def pair_gaps(positions):
+    """Distances (..., pairs) between every pair of robots of positions (..., N, 2)."""
+    first, second = np.triu_indices(positions.shape[-2], 1)
+    return np.linalg.norm(positions[..., first, :] - positions[..., second, :], axis=-1)

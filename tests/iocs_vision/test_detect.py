@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from iocs_vision.calibration import FloorCalibration
-from iocs_vision.detect import ArucoDetector, OrbDetector, check_frame
+from iocs_vision.detect import ArucoDetector, OrbDetector, check_frame, marker_candidates
 from iocs_vision.markers import aruco_template, orb_template
 from iocs_vision.render import Look, render
 
@@ -43,15 +43,47 @@ def score(detector, templates, look, n=6, count=20, track=False):
     return found / total, np.median(pos), np.percentile(head, 50), np.percentile(head, 95)
 
 
+@pytest.mark.parametrize('side', [40, 30])
 @pytest.mark.parametrize('track', [True, False])
-def test_orb_finds_six_markers_to_a_pixel(track):
-    templates = [orb_template(i, 40) for i in range(6)]
+def test_orb_finds_six_markers_to_a_pixel(track, side):
+    templates = [orb_template(i, side) for i in range(6)]
     rate, pos, head, head95 = score(OrbDetector(templates), templates, Look(noise=4), track=track)
-    # Tracking (a window around the predicted pose) finds all; a full-frame acquisition of six
-    # random grids at once finds about 80 % per frame here (measured 0.81), so a lost marker is
-    # re-acquired within a few frames. Bounds with margin below the measurement.
-    assert rate >= (0.99 if track else 0.7)
+    # Tracking (a window around the predicted pose) and acquisition (windows around blobs, no
+    # prediction) both find all six here (bench: 98-100 %); full-frame ORB found only 0.81.
+    assert rate >= 0.97
     assert pos <= 1.5 and head <= 0.03 and head95 <= 0.1
+
+
+def test_touching_markers_are_told_apart_without_predictions():
+    # E-puck bodies in contact: 30 px markers 30.5 px apart, in one blob.
+    templates = [orb_template(i, 30) for i in range(4)]
+    detector = OrbDetector(templates)
+    rng = np.random.default_rng(5)
+    found = 0
+    for _ in range(20):
+        centre = rng.uniform([0.3, 0.3], [1.3, 0.9])
+        a = rng.uniform(0, 2 * math.pi)
+        second = centre + 30.5 * 0.0025 * np.array([math.cos(a), math.sin(a)])
+        poses = np.array([[*centre, rng.uniform(-3, 3)], [*second, rng.uniform(-3, 3)],
+                          [0.1, 0.1, 0.0], [1.5, 1.1, 2.0]])
+        frame, truth = render(poses, templates, ARENA, look=Look(noise=4, gradient=30), rng=rng)
+        hits = detector.detect(frame)
+        found += sum(1 for i in (0, 1) if i in hits and math.hypot(hits[i].u - truth[i, 0],
+                                                                   hits[i].v - truth[i, 1]) < 2.0)
+    assert found >= 36  # of 40 (measured 40)
+
+
+def test_marker_candidates_are_the_markers_not_the_floor():
+    templates = [orb_template(i, 30) for i in range(3)]
+    poses = np.array([[0.3, 0.3, 0.0], [0.8, 0.9, 1.0], [1.3, 0.5, 2.0]])
+    frame, truth = render(poses, templates, ARENA, look=Look(noise=8, gradient=60), rng=np.random.default_rng(2))
+    windows = marker_candidates(frame, 30)
+    assert len(windows) == 3
+    for u, v, _ in truth:
+        assert sum(x0 <= u < x1 and y0 <= v < y1 for x0, y0, x1, y1 in windows) == 1
+    empty, _ = render(np.full((1, 3), np.nan), templates[:1], ARENA, look=Look(noise=8, gradient=60),
+                      rng=np.random.default_rng(2))
+    assert marker_candidates(empty, 30) == []
 
 
 def test_aruco_finds_six_tags_under_noise_and_blur():

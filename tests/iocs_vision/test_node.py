@@ -14,7 +14,7 @@ from iocs_agent import topics
 from iocs_agent.conversions import msg_to_pose, pose_to_msg
 from iocs_vision.calibration import FloorCalibration
 from iocs_vision.markers import orb_template
-from iocs_vision.node import IMAGE_TOPIC, RenderedCameraNode, VisionNode, array_to_image, image_to_array, truth_topic
+from iocs_vision.node import IMAGE_TOPIC, RenderedCameraNode, VisionNode, array_to_image, image_to_array
 from iocs_vision.render import Look, render
 
 POSES = np.array([[0.4, 0.4, 0.3], [1.0, 0.8, -2.0], [1.2, 0.3, 1.5], [0.5, 0.9, 3.0]])
@@ -42,18 +42,19 @@ def test_vision_node_turns_frames_into_world_poses(graph):
     nodes += [vision, feeder]
     executor.add_node(vision)
     executor.add_node(feeder)
+    assert vision.marker_size_px == 30  # the e-puck's 74 mm body at 2.5 mm/px
     got = {}
     for i in range(4):
         feeder.create_subscription(PoseStamped, topics.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
     image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, 10)
-    frame, _ = render(POSES, [orb_template(i, 40) for i in range(4)], FloorCalibration.for_arena(640, 480, 0.0025),
+    frame, _ = render(POSES, [orb_template(i, 30) for i in range(4)], FloorCalibration.for_arena(640, 480, 0.0025),
                       look=Look(noise=4), rng=np.random.default_rng(1))
     stamp = 123_456_789_000
     assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, stamp)) or True) and len(got) == 4)
     for i, msg in got.items():
         pose = msg_to_pose(msg)
         assert pose[:2] == pytest.approx(POSES[i, :2], abs=0.004)  # 1.6 px
-        assert abs(np.remainder(pose[2] - POSES[i, 2] + np.pi, 2 * np.pi) - np.pi) < 0.05
+        assert abs(np.remainder(pose[2] - POSES[i, 2] + np.pi, 2 * np.pi) - np.pi) < 0.1  # 30 px: p95 0.045
         assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamp
         assert msg.header.frame_id == 'world'
     # Bad frames are logged and skipped; the node keeps going.
@@ -77,7 +78,7 @@ def test_rendered_camera_draws_the_true_poses(graph):
     executor.add_node(feeder)
     images = []
     feeder.create_subscription(Image, IMAGE_TOPIC, images.append, 10)
-    pubs = [feeder.create_publisher(PoseStamped, truth_topic(i), topics.publisher_qos('free')) for i in range(4)]
+    pubs = [feeder.create_publisher(PoseStamped, topics.truth_topic(i), topics.publisher_qos('free')) for i in range(4)]
 
     def publish():
         for i, pub in enumerate(pubs):

@@ -55,6 +55,38 @@ class WheelLimits:
                 raise ValueError(f'{name} must be a positive finite number, got {value!r}')
 
 
+def separate_bodies(positions: ArrayLike, radius: float, iterations: int = 4) -> FloatArray:
+    """Positions (..., N, 2) [m] moved apart so that discs of ``radius`` [m] do not overlap.
+
+    Every overlapping pair is pushed apart along the line of its centres, each disc by half the
+    overlap (no friction, no momentum: the kinematic robots just cannot pass through each other).
+    A few passes settle contacts of three or more; coincident centres separate along +x / -x.
+    """
+    if not np.isfinite(radius) or radius < 0.0:
+        raise ValueError(f'radius must be a non-negative finite number, got {radius!r}')
+    out = np.array(positions, dtype=float)
+    n = out.shape[-2] if out.ndim >= 2 else 0
+    if out.ndim < 2 or out.shape[-1] != 2:
+        raise ValueError(f'positions must be (..., N, 2), got {out.shape}')
+    if radius == 0.0 or n < 2:
+        return out
+    first, second = np.triu_indices(n, 1)
+    incidence = np.zeros((n, len(first)))  # +1 moves the second disc of a pair, -1 the first
+    incidence[second, np.arange(len(first))] = 1.0
+    incidence[first, np.arange(len(first))] = -1.0
+    for _ in range(iterations):
+        gap = out[..., second, :] - out[..., first, :]
+        distance = np.hypot(gap[..., 0], gap[..., 1])
+        overlap = 2.0 * radius - distance
+        if not np.any(overlap > 1e-12):
+            break
+        direction = np.where((distance > 1e-12)[..., None], gap / np.maximum(distance, 1e-12)[..., None],
+                             np.array([1.0, 0.0]))
+        push = 0.5 * np.maximum(overlap, 0.0)[..., None] * direction
+        out += np.einsum('np,...pc->...nc', incidence, push)
+    return out
+
+
 def twist_to_wheels(v: ArrayLike, omega: ArrayLike, axle_length: float) -> tuple[FloatArray, FloatArray]:
     """Left and right wheel ground speeds [m/s] of a twist."""
     v = np.asarray(v, dtype=float)

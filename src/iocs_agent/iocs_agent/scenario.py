@@ -100,6 +100,9 @@ class RunSettings:
         wall_timeout: stop after this much wall time [s].
         command_timeout: free-running: a robot keeps its last command at most this long [s].
         sim_saturation: the simulated robots saturate their wheels (``robot`` limits).
+        sim_collisions: the simulated robots are discs of ``robot.body_radius`` that push each
+            other apart instead of passing through (the paper's robots are points), and start
+            at least a body diameter apart.
     """
 
     mode: str = 'lockstep'
@@ -108,11 +111,16 @@ class RunSettings:
     wall_timeout: float = 600.0
     command_timeout: float = 0.25
     sim_saturation: bool = False
+    sim_collisions: bool = False
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario, all in SI units."""
+    """A validated scenario, all in SI units.
+
+    ``body_radius`` [m] is the robot's footprint (``robot.body_radius``, 0 for point robots): the
+    simulator's collisions and the size of the camera markers (a marker covers the robot's top).
+    """
 
     name: str
     description: str
@@ -123,6 +131,7 @@ class Scenario:
     robot: WheelLimits
     initial: InitialConditions
     run: RunSettings
+    body_radius: float = 0.0
     source: Path | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
@@ -146,10 +155,10 @@ _SCHEMA: dict[str, dict[str, bool]] = {
         'saturate_commands': False,
     },
     'robot': {'name': False, 'axle_length': True, 'max_wheel_speed': True, 'wheel_diameter': False,
-              'steps_per_revolution': False, 'max_steps_per_second': False},
+              'steps_per_revolution': False, 'max_steps_per_second': False, 'body_radius': False},
     'initial': {'seed': False, 'x_range': False, 'y_range': False, 'leader_heading': False, 'poses': False},
     'run': {'mode': False, 'max_ticks': False, 'convergence_box': False, 'wall_timeout': False,
-            'command_timeout': False, 'sim_saturation': False},
+            'command_timeout': False, 'sim_saturation': False, 'sim_collisions': False},
     'graph': {'edges': True},
     'phase': {'start_tick': True, 'desired': True},
 }
@@ -374,7 +383,11 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
         wall_timeout=rd.number(run_raw.get('wall_timeout', 600.0), 'run.wall_timeout', positive=True),
         command_timeout=rd.number(run_raw.get('command_timeout', 0.25), 'run.command_timeout', positive=True),
         sim_saturation=rd.boolean(run_raw.get('sim_saturation', False), 'run.sim_saturation'),
+        sim_collisions=rd.boolean(run_raw.get('sim_collisions', False), 'run.sim_collisions'),
     )
+    body_radius = rd.number(robot_raw.get('body_radius', 0.0), 'robot.body_radius', non_negative=True)
+    if run.sim_collisions and body_radius <= 0:
+        raise rd.fail('run.sim_collisions', 'needs robot.body_radius > 0')
     return Scenario(
         name=name,
         description=rd.text(top.get('description', ''), 'description'),
@@ -385,6 +398,7 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
         robot=robot,
         initial=initial,
         run=run,
+        body_radius=body_radius,
         source=Path(source) if source != '<scenario>' else None,
         raw=copy.deepcopy(dict(top)),
     )

@@ -17,6 +17,8 @@ SCENARIO_TOPIC = '/iocs/scenario'  # std_msgs/String, latched: the run's resolve
 CLOCK_TOPIC = '/clock'
 START_SERVICE = '/sim/start'
 WORLD_FRAME = 'world'
+TRUTH_PREFIX = '/sim/truth'  # the simulator's true poses when a rendered camera + vision node publish the poses
+VISION_DIAGNOSTICS = '/vision/diagnostics'
 
 # Lock-step needs every message of every tick; history deep enough for a recorder that lags.
 _LOCKSTEP_DEPTH = 200
@@ -32,6 +34,11 @@ def pose_topic(agent_id: int) -> str:
 
 def state_topic(agent_id: int) -> str:
     return f'{agent_namespace(agent_id)}/state'
+
+
+def truth_topic(agent_id: int) -> str:
+    """The simulator's true pose of an agent (runs through the rendered camera)."""
+    return f'{TRUTH_PREFIX}{pose_topic(agent_id)}'
 
 
 def cmd_topic(agent_id: int) -> str:

@@ -63,6 +63,25 @@ def topic_statistics(run: RunData) -> dict[str, dict[str, float]]:
     return out
 
 
+def vision_accuracy(run: RunData) -> dict[str, Any] | None:
+    """How the vision node saw the simulator's robots (runs through the rendered camera), per agent:
+    the fraction of true poses it measured and its position [m] / heading [rad] errors; None when no
+    true poses were recorded."""
+    if run.truth is None:
+        return None
+    ticks = min(len(run.truth), run.num_ticks)
+    truth, seen = run.truth[:ticks], run.poses[:ticks]
+    out: dict[str, Any] = {}
+    for i in range(run.num_agents):
+        shown = np.isfinite(truth[:, i, 0])
+        both = shown & np.isfinite(seen[:, i, 0])
+        position = np.hypot(*(seen[both, i, :2] - truth[both, i, :2]).T)
+        heading = np.abs(wrap_angle(seen[both, i, 2] - truth[both, i, 2]))
+        out[str(i)] = {'found_fraction': float(both.sum() / max(shown.sum(), 1)),
+                       'position_error_m': _stats(position), 'heading_error_rad': _stats(heading)}
+    return out
+
+
 def analyze(run: RunData, box: float | None = None) -> Analysis:
     """Compute every metric of a recorded run."""
     sc = run.scenario
@@ -128,6 +147,7 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
         'max_excursion_m': tracker.max_excursion,
         'latency': latency,
         'topics': topic_statistics(run),
+        'vision': vision_accuracy(run),
     }
     return Analysis(run, summary, pos_err, head_err, inter_world, inter_heading)
 
@@ -157,6 +177,16 @@ def summary_markdown(a: Analysis) -> str:
               '| topic | messages | rate [Hz] | longest gap [s] |', '|---|---|---|---|']
     for topic, st in s['topics'].items():
         lines.append(f'| {topic} | {st["count"]} | {st["rate_hz"]:.1f} | {st["max_gap_s"]:.3f} |')
+    if s.get('vision'):
+        lines += ['', 'Vision against the simulator\'s true poses (rendered camera):', '',
+                  '| agent | found | position p50 / p95 [mm] | heading p50 / p95 [rad] |', '|---|---|---|---|']
+        for i, v in s['vision'].items():
+            p, h = v['position_error_m'], v['heading_error_rad']
+            if p:
+                lines.append(f'| {i} | {v["found_fraction"]:.1%} | {p["p50"] * 1e3:.2f} / {p["p95"] * 1e3:.2f} | '
+                             f'{h["p50"]:.4f} / {h["p95"]:.4f} |')
+            else:
+                lines.append(f'| {i} | {v["found_fraction"]:.1%} | - | - |')
     lines += ['', '| latency | p50 | p95 | p99 | max | n |', '|---|---|---|---|---|---|']
     for name, st in s['latency'].items():
         if st:

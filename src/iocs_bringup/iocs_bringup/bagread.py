@@ -20,6 +20,7 @@ from iocs_agent.formation import Formation
 from iocs_agent.geometry import quaternion_to_yaw
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, ScenarioError, scenario_from_yaml
+from iocs_agent.topics import TRUTH_PREFIX
 from iocs_bringup.bag import BagError, iocs_typestore
 
 FloatArray = NDArray[np.float64]
@@ -144,6 +145,8 @@ class RunData:
         held: (T, N, 2) s in the body frame.
         commands: (T, N, 2) (v, omega) computed at tick k (matched by arrival order).
         command_receive_ns: (T, N) receive time of that command, -1 if missing.
+        truth: (T, N, 3) the simulator's true poses (``/sim/truth/agent_<i>/pose``, runs through
+            the rendered camera), headings wrapped; None when not recorded.
     """
 
     contents: BagContents
@@ -160,6 +163,7 @@ class RunData:
     commands: FloatArray
     command_receive_ns: NDArray[np.int64]
     pose_stamp_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
+    truth: FloatArray | None = None
 
     @property
     def num_agents(self) -> int:
@@ -207,7 +211,16 @@ def extract_run(contents: BagContents) -> RunData:
     poses: dict[tuple[int, int], tuple[FloatArray, int, int]] = {}
     states: dict[tuple[int, int], Any] = {}
     commands: dict[int, list[tuple[int, FloatArray]]] = {i: [] for i in range(n)}
+    truth: dict[tuple[int, int], FloatArray] = {}
     for topic, t, data in contents.messages:
+        if topic.startswith(TRUTH_PREFIX + '/'):
+            agent = _agent_of(topic[len(TRUTH_PREFIX):])
+            if agent is not None and agent < n:
+                m = store.deserialize_cdr(data, 'geometry_msgs/msg/PoseStamped')
+                q = m.pose.orientation
+                truth[(tick_of(m.header.stamp), agent)] = np.array(
+                    [m.pose.position.x, m.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+            continue
         agent = _agent_of(topic)
         if agent is None or agent >= n:
             continue
@@ -265,5 +278,11 @@ def extract_run(contents: BagContents) -> RunData:
                 k = known[j]
                 if cmd_recv[k, i] < 0:
                     cmd[k, i], cmd_recv[k, i] = value, t
+    truth_arr = None
+    if truth:
+        truth_arr = np.full((ticks, n, 3), np.nan)
+        for (k, i), p in truth.items():
+            if 0 <= k < ticks:
+                truth_arr[k, i] = p
     return RunData(contents, scenario, formation, dt, t0, pose_arr, recv, est, psi, inter, held, cmd, cmd_recv,
-                   stamps)
+                   stamps, truth_arr)

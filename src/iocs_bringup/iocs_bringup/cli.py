@@ -154,6 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     p_run.add_argument('--hardware', choices=('sim', 'emulated', 'epuck'), default='sim',
                        help='sim (default), emulated e-pucks on ptys, or real e-pucks (--hardware-file)')
     p_run.add_argument('--hardware-file', help='robots for --hardware epuck (default config/hardware/epuck.yaml)')
+    p_run.add_argument('--camera', action='store_true',
+                       help='sim: close the loop through a rendered camera and the vision node (free-running)')
+    p_run.add_argument('--camera-file', help='camera settings (default config/camera/rendered.yaml with --camera, '
+                                             'config/camera/webcam.yaml with --hardware epuck; "external" there: '
+                                             'no vision node, poses from your own camera node)')
     p_run.add_argument('--view', action='store_true', help='live view: a web page on 127.0.0.1 and RViz markers')
     p_run.add_argument('--view-port', type=int, default=8765, help='port of the live view (default 8765)')
     p_view = sub.add_parser('view', help='live view of a running system: web page and /iocs/markers')
@@ -216,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         result = run(path, overrides, output_dir=args.output, domain_id=args.domain_id,
                      discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed,
                      view_port=args.view_port if args.view else None, hardware=args.hardware,
-                     hardware_file=args.hardware_file)
+                     hardware_file=args.hardware_file, camera=args.camera, camera_file=args.camera_file)
     except ScenarioError as exc:
         print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
         return EXIT_ERROR

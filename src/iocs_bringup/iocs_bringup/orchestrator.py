@@ -1,5 +1,9 @@
 """Start, watch and stop a whole run: the simulator, one process per agent and the recorder.
 
+What stands in for camera and robots is chosen by ``hardware`` and ``camera``: the simulator
+publishing ideal poses (default); the simulator, a rendered camera and the vision node
+(``camera=True``); emulated e-pucks; or real e-pucks seen by the vision node.
+
 Use it from the command line (``iocs run``) or from Python::
 
     from iocs_bringup.orchestrator import run
@@ -38,12 +42,14 @@ from iocs_agent.scenario import Scenario, load_scenario, write_resolved
 from iocs_agent.units import m_to_px
 from iocs_bringup.monitor import ConvergenceTracker, MonitorNode
 from iocs_bringup.recorder import NODE_NAME as RECORDER_NODE
+from iocs_vision.config import CameraConfig, CameraConfigError, load_camera_config
 
 EXIT_CONVERGED = 0
 EXIT_NOT_CONVERGED = 1
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
 DRAIN_SECONDS = 0.5  # s between the end of a run and stopping its processes, for the recorder
+CONFIG_DIR = Path(__file__).resolve().parents[3] / 'config'
 
 
 class RunError(RuntimeError):
@@ -193,6 +199,8 @@ def run(
     view_port: int | None = None,
     hardware: str = 'sim',
     hardware_file: str | Path | None = None,
+    camera: bool = False,
+    camera_file: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run a scenario end to end and return its result.
@@ -210,8 +218,15 @@ def run(
         view_port: also start the live view (markers and a web page on http://127.0.0.1:PORT/).
         hardware: what stands in for camera and robots: ``sim`` (the kinematic simulator),
             ``emulated`` (e-puck emulators on ptys, one bridge process per robot, free-running) or
-            ``epuck`` (real robots from ``hardware_file``, poses from an external camera node).
+            ``epuck`` (real robots from ``hardware_file``, poses from the vision node).
         hardware_file: the robots of ``epuck`` (default config/hardware/epuck.yaml).
+        camera: with ``sim``: close the loop through a rendered camera and the vision node
+            (sim -> frames -> vision -> agents), free-running, with colliding robot bodies; the
+            true poses are recorded on ``/sim/truth/agent_<i>/pose``. With ``epuck`` the vision node
+            always runs; ``camera_file`` names its camera.
+        camera_file: camera settings (iocs_vision.config); default config/camera/rendered.yaml
+            (sim) or config/camera/webcam.yaml (epuck); ``'external'`` with ``epuck``: start no
+            vision node and wait for someone else's poses on ``/agent_<i>/pose``.
         progress: called with a one-line status about once a second; default: stderr.
 
     Raises:
@@ -219,13 +234,18 @@ def run(
     """
     if hardware not in ('sim', 'emulated', 'epuck'):
         raise ValueError(f"hardware must be 'sim', 'emulated' or 'epuck', got {hardware!r}")
-    if hardware != 'sim':
+    if camera and hardware == 'emulated':
+        raise ValueError('camera=True works with the simulator (sim) or real robots (epuck), not emulated ones')
+    if hardware != 'sim' or camera:
         overrides = [*overrides, 'run.mode=free']  # real time: the emulated wheels turn with the clock
+    if hardware == 'sim' and camera:
+        overrides = [*overrides, 'run.sim_collisions=true']  # markers of robots that overlap hide each other
     scenario = load_scenario(scenario_path, overrides)
+    vision = _camera_settings(hardware, camera, camera_file)
     links = None
     if hardware == 'epuck':
         from epuck_bridge.config import load_hardware
-        default = Path(__file__).resolve().parents[3] / 'config' / 'hardware' / 'epuck.yaml'
+        default = CONFIG_DIR / 'hardware' / 'epuck.yaml'
         links = load_hardware(hardware_file or default, scenario.num_agents)
     show = progress or _stderr_progress(sys.stderr)
     domain = default_domain_id() if domain_id is None else int(domain_id)
@@ -239,6 +259,11 @@ def run(
     record_topics = recorded_topics(scenario.num_agents, mode)
     if hardware != 'sim':
         record_topics.update({f'{topics.agent_namespace(i)}/odom': 'nav_msgs/msg/Odometry'
+                              for i in range(scenario.num_agents)})
+    if vision is not None:
+        record_topics[topics.VISION_DIAGNOSTICS] = 'diagnostic_msgs/msg/DiagnosticArray'
+    if hardware == 'sim' and vision is not None:
+        record_topics.update({topics.truth_topic(i): 'geometry_msgs/msg/PoseStamped'
                               for i in range(scenario.num_agents)})
     bag_path = run_dir / 'bag' if record else None
     params_file = _ros_params_file(run_dir / 'params.yaml', scenario_file.resolve(), scenario,
@@ -257,11 +282,18 @@ def run(
         specs.append(('recorder', [py, '-m', 'iocs_bringup.recorder', *ros_args]))
     devices_file = run_dir / 'devices.yaml'
     if hardware == 'sim':
-        specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args]))
+        specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args,
+                              *(['-p', f'pose_prefix:={topics.TRUTH_PREFIX}'] if vision is not None else [])]))
+        if vision is not None:
+            specs.append(('camera', [py, '-m', 'iocs_vision.camera', *ros_args,
+                                     *_parameter_args(vision.camera_parameters())]))
     else:
         specs.append(('fleet', [py, '-m', 'epuck_bridge.fleet', *ros_args, '-p',
                                 f'devices_file:={devices_file.resolve()}', '-p',
                                 f'emulate:={str(hardware == "emulated").lower()}']))
+    if vision is not None:
+        specs.append(('vision', [py, '-m', 'iocs_vision.node', *ros_args,
+                                 *_parameter_args(vision.vision_parameters())]))
     if view_port is not None:
         specs.append(('view', [py, '-m', 'iocs_bringup.live', '--ros-args', '-p', f'port:={view_port}']))
     for i in range(scenario.num_agents):
@@ -288,13 +320,13 @@ def run(
         if hardware != 'sim':
             for name, argv in _bridge_specs(devices_file, children, scenario.num_agents, startup_timeout, links):
                 children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
-        if hardware == 'epuck':
-            show(f'{scenario.name}: waiting for a camera: poses on /agent_<i>/pose (the vision node or your own)')
+        if hardware == 'epuck' and vision is None:
+            show(f'{scenario.name}: waiting for an external camera: poses on /agent_<i>/pose')
         show(f'{scenario.name}: started {len(children)} processes (ROS_DOMAIN_ID={domain}), waiting for the graph')
         if view_port is not None:
             show(f'{scenario.name}: live view on http://127.0.0.1:{view_port}/')
         _wait_for_graph(monitor, executor, children, scenario.num_agents, list(record_topics) if record else [],
-                        startup_timeout, hardware)
+                        startup_timeout, hardware, vision is not None)
         _call_start(monitor, executor, children)
         ticking = time.monotonic()
         reason = _watch(monitor, executor, children, tracker, scenario, show, stop_on_convergence)
@@ -338,6 +370,29 @@ def run(
     return result
 
 
+def _camera_settings(hardware: str, camera: bool, camera_file: str | Path | None) -> CameraConfig | None:
+    """The vision node's camera of this run, or None when no vision node is started."""
+    if hardware == 'emulated' or (hardware == 'sim' and not camera):
+        return None
+    if hardware == 'epuck' and str(camera_file) == 'external':
+        return None
+    default = CONFIG_DIR / 'camera' / ('rendered.yaml' if hardware == 'sim' else 'webcam.yaml')
+    settings = load_camera_config(camera_file or default)
+    if hardware == 'sim' and settings.source != 'topic':
+        raise CameraConfigError(f'{camera_file or default}: source: the rendered camera needs source: topic, '
+                                f'got {settings.source!r}')
+    return settings
+
+
+def _parameter_args(parameters: dict[str, Any]) -> list[str]:
+    """``-p name:=value`` arguments (values as YAML, so that strings stay strings)."""
+    out = []
+    for name, value in parameters.items():
+        text = yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('...').strip()
+        out += ['-p', f'{name}:={text}']
+    return out
+
+
 def _raise_on_sigterm() -> Any:
     """SIGTERM ends a run like Ctrl-C (only possible in the main thread)."""
     def handler(_signum: int, _frame: Any) -> None:
@@ -377,11 +432,15 @@ def _bridge_specs(devices_file: Path, children: list[_Child], n: int, timeout: f
 
 
 def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child], n: int,
-                    record_topics: list[str], timeout: float, hardware: str = 'sim') -> None:
+                    record_topics: list[str], timeout: float, hardware: str = 'sim', vision: bool = False) -> None:
     """Until every node is up and the recorder has subscribed to every topic."""
     expected = {('iocs_agent', topics.agent_namespace(i)) for i in range(n)}
+    if vision:
+        expected.add(('iocs_vision', '/'))
     if hardware == 'sim':
         expected.add(('iocs_sim', '/'))
+        if vision:
+            expected.add(('iocs_camera', '/'))
     else:
         expected.add(('iocs_emulated_fleet', '/'))
         expected |= {('epuck_bridge', topics.agent_namespace(i)) for i in range(n)}

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from iocs_agent.formation import Formation, in_box
 from iocs_agent.geometry import wrap_angle
-from iocs_agent.kinematics import WheelLimits, integrate_unicycle, saturate_twist
+from iocs_agent.kinematics import WheelLimits, integrate_unicycle, saturate_twist, separate_bodies
 from iocs_agent.law import (
     ControllerState,
     ControlParams,
@@ -91,6 +91,7 @@ def simulate(
     convergence_box: float,
     *,
     robot_limits: WheelLimits | None = None,
+    body_radius: float = 0.0,
     update_step: ArrayLike | None = None,
     group_size: int = 1,
     compare_to_first: bool = False,
@@ -108,6 +109,8 @@ def simulate(
         max_ticks: ticks to simulate after the last phase starts.
         convergence_box: half width of the per-axis convergence box [m].
         robot_limits: wheel saturation applied by the simulated robots, if any.
+        body_radius: > 0 makes the robots discs of this radius [m] that push each other apart
+            (:func:`iocs_agent.kinematics.separate_bodies`), as the simulator node with ``run.sim_collisions``.
         update_step: per-round lambda (rounds,) [m], overriding ``params.update_step``.
         group_size: rounds leave in consecutive blocks of this size, once all have converged.
         compare_to_first: accumulate the differences to the first round of each block.
@@ -177,6 +180,8 @@ def simulate(
             heading_diff[active] += np.where(
                 running, np.abs(wrap_angle(theta - theta[:, :1])).reshape(-1, n) * dt, 0.0)
         poses = integrate_unicycle(poses, v, omega, dt)
+        if body_radius > 0:
+            poses[..., :2] = separate_bodies(poses[..., :2], body_radius)
         if record:
             history.append(poses.copy())
             commands.append(np.stack((v, omega), axis=-1))

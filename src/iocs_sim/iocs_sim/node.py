@@ -14,6 +14,8 @@ Parameters:
     scenario_file (str): the scenario YAML. Required.
     autostart (bool, default false): start without waiting for ``/sim/start``.
     seed (int, default -1): initial-pose seed; -1 keeps the scenario's ``initial.seed``.
+    min_separation (float, m, default 0): initial robots at least this far apart (with
+        ``run.sim_collisions`` at least a body diameter).
     pose_prefix (str, default ''): ``/sim/truth`` publishes the true poses there, for a rendered
         camera, while the vision node publishes ``/agent_<i>/pose``.
 """
@@ -34,7 +36,7 @@ from std_srvs.srv import Trigger
 
 from iocs_agent import topics
 from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
-from iocs_agent.kinematics import integrate_unicycle, saturate_twist
+from iocs_agent.kinematics import integrate_unicycle, saturate_twist, separate_bodies
 from iocs_agent.scenario import ScenarioError, load_scenario, resolved_yaml
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
@@ -68,8 +70,10 @@ class SimNode(Node):
         self.mode = sc.run.mode
         self.dt = sc.control.dt
         self.dt_ns = int(round(self.dt * 1e9))
+        self.body_radius = sc.body_radius if sc.run.sim_collisions else 0.0
         self.poses = sc.initial.draw(self.n, seed=None if seed < 0 else seed,
-                                     min_separation=float(self.get_parameter('min_separation').value))
+                                     min_separation=max(float(self.get_parameter('min_separation').value),
+                                                        2.0 * self.body_radius))
         self.limits = sc.robot if sc.run.sim_saturation else None
         self.total_ticks = sc.formation.phases[-1].start_tick + sc.run.max_ticks
         self.tick = 0
@@ -166,6 +170,8 @@ class SimNode(Node):
         if self.limits is not None:
             v, omega = saturate_twist(v, omega, self.limits)
         self.poses = integrate_unicycle(self.poses, v, omega, self.dt)
+        if self.body_radius > 0:
+            self.poses[:, :2] = separate_bodies(self.poses[:, :2], self.body_radius)
         arena = self.scenario.arena
         if arena.enforce_bounds:
             self.poses[:, 0] = np.clip(self.poses[:, 0], 0.0, arena.width)

@@ -109,6 +109,12 @@ class FloorCalibration:
             raise CalibrationError('to_pixels with lens distortion is not supported (render undistorted frames)')
         return px
 
+    def length_in_pixels(self, length: float, at: tuple[float, float]) -> float:
+        """How many image pixels a floor length [m] at world point ``at`` spans (mean of x and y)."""
+        x, y = at
+        c, ex, ey = self.to_pixels(np.array([[x, y], [x + length, y], [x, y + length]]))
+        return float(0.5 * (np.hypot(*(ex - c)) + np.hypot(*(ey - c))))
+
     def pose_to_world(self, u: float, v: float, image_heading: float, lever: float = 10.0) -> FloatArray:
         """World pose (x, y, yaw) of a marker at pixel (u, v) whose x axis points along
         ``(cos a, -sin a)`` in the image (``image_heading`` a, counter-clockwise as seen)."""

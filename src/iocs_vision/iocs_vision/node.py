@@ -4,10 +4,13 @@ VisionNode parameters:
     scenario_file (str): number of agents, metres per pixel and arena (the ideal top-view camera
         of the paper's scenarios) unless ``calibration_file`` is given. Required.
     calibration_file (str, default ''): a floor calibration YAML (calibration.load_calibration).
-    detector (str, orb|aruco, default orb); marker_size_px (int, default 40).
+    detector (str, orb|aruco, default orb); marker_size_px (int, default 0: the robot's body
+        diameter in the image, from the scenario's ``robot.body_radius``; 40 px without one).
+    view_margin (float, m, default 0): the ideal camera sees this much floor beyond the arena.
     source (str, default 'topic'): 'topic' (sensor_msgs/Image on ``image_topic``), a camera index
         ('0'), or a video file / URL for cv2.VideoCapture.
-    image_topic (str, default /camera/image_raw).
+    image_topic (str, default /camera/image_raw); image_reliability (reliable|best_effort, default
+        reliable: see :func:`image_qos`).
 
 Publishes ``/agent_<i>/pose`` (world frame, metres, stamped with the frame's time) for every marker
 found in a frame (a lost marker gets no pose), and ``/vision/diagnostics`` (found/lost per agent,
@@ -29,6 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from iocs_agent import topics
@@ -41,19 +45,47 @@ from iocs_vision.markers import aruco_template, orb_template
 from iocs_vision.render import Look, render
 
 IMAGE_TOPIC = '/camera/image_raw'
-TRUTH_PREFIX = '/sim/truth'
 
 
-def truth_topic(agent: int) -> str:
-    return f'{TRUTH_PREFIX}{topics.pose_topic(agent)}'
+DEFAULT_MARKER_PX = 40  # marker side when neither the parameter nor the robot's body size gives one
 
 
 def scenario_camera(arena: Any, metres_per_pixel: float, margin: float) -> tuple[FloorCalibration, tuple[int, int]]:
-    """The ideal camera of a scenario: the arena's pixel size, seeing ``margin`` [m] beyond each edge."""
-    size = (int(round(arena.width / metres_per_pixel)), int(round(arena.height / metres_per_pixel)))
-    if margin <= 0:
-        return FloorCalibration.for_arena(*size, metres_per_pixel), size
-    return FloorCalibration.for_view((-margin, -margin), (arena.width + margin, arena.height + margin), *size), size
+    """The ideal camera of a scenario and its image size (width, height) [px].
+
+    It looks straight down at the paper's scale (``metres_per_pixel``) and sees ``margin`` [m] of
+    floor beyond each edge of the arena (the image grows; the scale stays).
+    """
+    if margin < 0:
+        raise ValueError(f'view margin must be >= 0 m, got {margin}')
+    margin_px = int(round(margin / metres_per_pixel))
+    size = (int(round(arena.width / metres_per_pixel)) + 2 * margin_px,
+            int(round(arena.height / metres_per_pixel)) + 2 * margin_px)
+    low = -margin_px * metres_per_pixel
+    return FloorCalibration.for_view((low, low), (low + size[0] * metres_per_pixel, low + size[1] * metres_per_pixel),
+                                     *size), size
+
+
+def marker_side_px(requested: int, body_radius: float, calibration: FloorCalibration, at: tuple[float, float]) -> int:
+    """The marker side in the image [px]: ``requested`` if > 0, else the robot's body diameter as
+    seen at world point ``at`` (a marker covers the robot's top), else DEFAULT_MARKER_PX."""
+    if requested > 0:
+        return int(requested)
+    if body_radius > 0:
+        return max(16, int(round(calibration.length_in_pixels(2.0 * body_radius, at))))
+    return DEFAULT_MARKER_PX
+
+
+def image_qos(reliability: str) -> QoSProfile:
+    """QoS of camera frames: newest only (depth 1: a slow detector skips frames, never lags behind).
+
+    Reliable by default: a 0.5 MB frame is some 9 UDP fragments, and best effort lost 45-75 % of
+    frames at 50 Hz on this machine (reliable: none); best_effort matches sensor-data publishers.
+    """
+    policies = {'reliable': ReliabilityPolicy.RELIABLE, 'best_effort': ReliabilityPolicy.BEST_EFFORT}
+    if reliability not in policies:
+        raise ValueError(f"image_reliability must be reliable or best_effort, got {reliability!r}")
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=policies[reliability])
 
 
 def image_to_array(msg: Image) -> np.ndarray:
@@ -89,9 +121,13 @@ class VisionNode(Node):
         self.declare_parameter('scenario_file', '', d(description='scenario YAML (agents, scale)'))
         self.declare_parameter('calibration_file', '', d(description='floor calibration YAML'))
         self.declare_parameter('detector', 'orb', d(description='orb or aruco'))
-        self.declare_parameter('marker_size_px', 40, d(description='marker side in the image [px]'))
+        self.declare_parameter('marker_size_px', 0, d(description="marker side in the image [px]; 0: the robot's "
+                                                                  'body diameter'))
         self.declare_parameter('source', 'topic', d(description="'topic', a camera index, or a video file/URL"))
         self.declare_parameter('image_topic', IMAGE_TOPIC, d(description='sensor_msgs/Image input'))
+        self.declare_parameter('image_reliability', 'reliable', d(
+            description='QoS of the image subscription: reliable (large frames survive) or best_effort '
+                        '(to match a camera driver publishing sensor-data QoS)'))
         self.declare_parameter('view_margin', 0.0, d(description='ideal camera: floor seen beyond the arena [m]'))
         path = str(self.get_parameter('scenario_file').value)
         if not path:
@@ -102,7 +138,8 @@ class VisionNode(Node):
         margin = float(self.get_parameter('view_margin').value)
         self.calibration = (load_calibration(cal_file) if cal_file
                             else scenario_camera(sc.arena, sc.metres_per_pixel, margin)[0])
-        size = int(self.get_parameter('marker_size_px').value)
+        size = self.marker_size_px = marker_side_px(int(self.get_parameter('marker_size_px').value), sc.body_radius,
+                                                    self.calibration, (sc.arena.width / 2, sc.arena.height / 2))
         kind = str(self.get_parameter('detector').value)
         if kind == 'orb':
             self.detector: Any = OrbDetector([orb_template(i, size) for i in range(self.n)])
@@ -112,21 +149,23 @@ class VisionNode(Node):
             raise ValueError(f"detector must be orb or aruco, got {kind!r}")
         self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos('free'))
                           for i in range(self.n)]
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/vision/diagnostics', 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.VISION_DIAGNOSTICS, 10)
         self.predictions: dict[int, tuple[float, float]] = {}
         self.found_count = np.zeros(self.n, dtype=int)
         self.frames = 0
+        self._reported_frames = 0
+        self._reported_found = np.zeros(self.n, dtype=int)
         self.latency_ms = float('nan')
         self._stop = threading.Event()
         source = str(self.get_parameter('source').value)
         if source == 'topic':
             self.create_subscription(Image, str(self.get_parameter('image_topic').value), self._on_image,
-                                     topics.subscriber_qos('free'))
+                                     image_qos(str(self.get_parameter('image_reliability').value)))
         else:
             self._capture = threading.Thread(target=self._capture_loop, args=(source,), daemon=True)
             self._capture.start()
         self.create_timer(1.0, self._diagnostics)
-        self.get_logger().info(f'{kind} detector for {self.n} agents, source {source}')
+        self.get_logger().info(f'{kind} detector for {self.n} agents, {size} px markers, source {source}')
 
     def process(self, frame: np.ndarray, stamp_ns: int) -> dict[int, np.ndarray]:
         """Detect, convert to the world frame and publish; returns the world poses found."""
@@ -177,9 +216,15 @@ class VisionNode(Node):
             self._stop.wait(1.0)
 
     def _diagnostics(self) -> None:
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name='iocs_vision', message=f'{self.frames} frames')
-        status.values = [KeyValue(key='latency_ms', value=f'{self.latency_ms:.2f}')] + [
-            KeyValue(key=f'agent_{i}', value='found' if i in self.predictions else 'lost') for i in range(self.n)]
+        frames = self.frames - self._reported_frames
+        found = self.found_count - self._reported_found
+        self._reported_frames, self._reported_found = self.frames, self.found_count.copy()
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name='iocs_vision',
+                                  message=f'{self.frames} frames, {frames} in the last period')
+        status.values = [KeyValue(key='latency_ms', value=f'{self.latency_ms:.2f}'),
+                         KeyValue(key='frames', value=str(frames))] + [
+            KeyValue(key=f'agent_{i}', value='found' if i in self.predictions else 'lost') for i in range(self.n)] + [
+            KeyValue(key=f'agent_{i}_found_fraction', value=f'{found[i] / max(frames, 1):.3f}') for i in range(self.n)]
         if len(self.predictions) < self.n:
             status.level = DiagnosticStatus.WARN
         msg = DiagnosticArray(status=[status])
@@ -198,7 +243,7 @@ class RenderedCameraNode(Node):
         d = ParameterDescriptor
         self.declare_parameter('scenario_file', '', d(description='scenario YAML'))
         self.declare_parameter('detector', 'orb', d(description='which markers to draw: orb or aruco'))
-        self.declare_parameter('marker_size_px', 40, d(description='marker side [px]'))
+        self.declare_parameter('marker_size_px', 0, d(description="marker side [px]; 0: the robot's body diameter"))
         self.declare_parameter('noise', 4.0, d(description='Gaussian noise sigma [grey levels]'))
         self.declare_parameter('blur', 0, d(description='motion blur kernel [px]'))
         self.declare_parameter('gradient', 30.0, d(description='lighting gradient across the frame'))
@@ -207,16 +252,22 @@ class RenderedCameraNode(Node):
         self.n = sc.num_agents
         self.calibration, self.size = scenario_camera(sc.arena, sc.metres_per_pixel,
                                                       float(self.get_parameter('view_margin').value))
-        size = int(self.get_parameter('marker_size_px').value)
+        size = self.marker_size_px = marker_side_px(int(self.get_parameter('marker_size_px').value), sc.body_radius,
+                                                    self.calibration, (sc.arena.width / 2, sc.arena.height / 2))
         make = orb_template if self.get_parameter('detector').value == 'orb' else aruco_template
         self.templates = [make(i, size) for i in range(self.n)]
         self.look = Look(noise=float(self.get_parameter('noise').value), blur=int(self.get_parameter('blur').value),
                          gradient=float(self.get_parameter('gradient').value))
         self.rng = np.random.default_rng(0)
+        width, height = self.size
+        # A bank of noise images, each used at a random shift: fresh noise per frame costs ~10 ms.
+        self.noise_bank = (self.rng.normal(0.0, self.look.noise, (4, 2 * height, 2 * width)).astype(np.float32)
+                           if self.look.noise > 0 else None)
+        self.frames = 0
         self.pending: dict[int, dict[int, np.ndarray]] = {}
-        self.image_pub = self.create_publisher(Image, IMAGE_TOPIC, topics.publisher_qos('free'))
+        self.image_pub = self.create_publisher(Image, IMAGE_TOPIC, image_qos('reliable'))
         for i in range(self.n):
-            self.create_subscription(PoseStamped, truth_topic(i), lambda m, i=i: self._on_truth(i, m),
+            self.create_subscription(PoseStamped, topics.truth_topic(i), lambda m, i=i: self._on_truth(i, m),
                                      topics.publisher_qos('free'))
 
     def _on_truth(self, agent: int, msg: PoseStamped) -> None:
@@ -227,8 +278,18 @@ class RenderedCameraNode(Node):
             for old in [s for s in self.pending if s <= stamp]:
                 del self.pending[old]
             poses = np.array([slot[i] for i in range(self.n)])
-            frame, _ = render(poses, self.templates, self.calibration, self.size, self.look, self.rng)
+            frame, _ = render(poses, self.templates, self.calibration, self.size, self.look, self.rng,
+                              noise_field=self._noise())
             self.image_pub.publish(array_to_image(frame, stamp))
+            self.frames += 1
+
+    def _noise(self) -> np.ndarray | None:
+        if self.noise_bank is None:
+            return None
+        width, height = self.size
+        k, dy, dx = (int(self.rng.integers(len(self.noise_bank))), int(self.rng.integers(height)),
+                     int(self.rng.integers(width)))
+        return self.noise_bank[k, dy:dy + height, dx:dx + width]
 
 
 def main(args: list[str] | None = None) -> int:

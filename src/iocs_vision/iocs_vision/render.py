@@ -7,6 +7,7 @@ motion-like blur, brightness gain.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -30,32 +31,65 @@ class Look:
 
 def render(poses: NDArray[np.float64], templates: list[NDArray[np.uint8]], calibration: FloorCalibration,
            size: tuple[int, int] = (640, 480), look: Look = Look(),
-           rng: np.random.Generator | None = None) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
+           rng: np.random.Generator | None = None,
+           noise_field: NDArray[np.float32] | None = None) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     """A grey frame (height, width) and the ground truth (N, 3): pixel u, v and image heading.
 
     ``templates[i]`` is drawn at ``poses[i]`` (x, y, yaw in the world frame), its +x axis along the
-    heading. Rows of ``poses`` that are NaN are not drawn (a robot out of view).
+    heading. Rows of ``poses`` that are NaN are not drawn (a robot out of view). ``noise_field``
+    (height, width), if given, is added instead of drawing fresh noise of ``look.noise`` (a camera
+    node reuses a bank of noise images: drawing 0.5 Mpx of Gaussian noise costs ~10 ms).
     """
     width, height = size
-    u = np.linspace(0.0, 1.0, width)[None, :]
-    frame = np.full((height, width), float(look.background)) + look.gradient * (u - 0.5)
+    frame = _floor(width, height, float(look.background), float(look.gradient)).copy()
     truth = np.full((len(poses), 3), np.nan)
     for i, (pose, template) in enumerate(zip(poses, templates, strict=True)):
         if not np.all(np.isfinite(pose)):
             continue
         cu, cv_, heading = calibration.pose_to_pixels(pose)
         truth[i] = (cu, cv_, heading)
-        s = template.shape[0]
-        m = cv2.getRotationMatrix2D(((s - 1) / 2, (s - 1) / 2), math.degrees(heading), 1.0)
-        m[:, 2] += (cu - (s - 1) / 2, cv_ - (s - 1) / 2)
-        warped = cv2.warpAffine(template.astype(np.float32), m, (width, height), flags=cv2.INTER_LINEAR)
-        mask = cv2.warpAffine(np.ones_like(template, dtype=np.float32), m, (width, height), flags=cv2.INTER_LINEAR)
-        frame = frame * (1 - mask) + warped
-    frame *= look.gain
+        _draw(frame, template, cu, cv_, heading)
+    if look.gain != 1.0:
+        frame *= np.float32(look.gain)
     if look.blur > 1:
         kernel = np.zeros((look.blur, look.blur), dtype=np.float32)
         kernel[look.blur // 2, :] = 1.0 / look.blur  # horizontal motion blur
         frame = cv2.filter2D(frame, -1, kernel)
-    if look.noise > 0:
-        frame = frame + (rng or np.random.default_rng()).normal(0.0, look.noise, frame.shape)
-    return np.clip(frame, 0, 255).astype(np.uint8), truth
+    if noise_field is not None:
+        frame += noise_field
+    elif look.noise > 0:
+        frame += (rng or np.random.default_rng()).normal(0.0, look.noise, frame.shape).astype(np.float32)
+    return np.clip(frame, 0, 255, out=frame).astype(np.uint8), truth
+
+
+@functools.lru_cache(maxsize=8)
+def _floor(width: int, height: int, background: float, gradient: float) -> NDArray[np.float32]:
+    """The empty floor: ``background`` grey plus a left-to-right lighting ``gradient`` (float32)."""
+    u = np.linspace(0.0, 1.0, width, dtype=np.float32)[None, :]
+    floor = np.full((height, width), background, dtype=np.float32) + np.float32(gradient) * (u - np.float32(0.5))
+    floor.setflags(write=False)
+    return floor
+
+
+def _draw(frame: NDArray[np.float32], template: NDArray[np.uint8], cu: float, cv_: float, heading: float) -> None:
+    """Blend ``template`` rotated by ``heading`` and centred at pixel (cu, cv_) into ``frame``, in place.
+
+    Only the marker's bounding square is warped (a full-frame warp per marker costs ~1 ms)."""
+    height, width = frame.shape
+    s = template.shape[0]
+    half = int(math.ceil(s * 0.75)) + 1  # > half the diagonal
+    x0, y0 = int(math.floor(cu)) - half, int(math.floor(cv_)) - half
+    box = 2 * half + 1
+    if x0 >= width or y0 >= height or x0 + box <= 0 or y0 + box <= 0:
+        return
+    m = cv2.getRotationMatrix2D(((s - 1) / 2, (s - 1) / 2), math.degrees(heading), 1.0)
+    m[:, 2] += (cu - x0 - (s - 1) / 2, cv_ - y0 - (s - 1) / 2)
+    warped = cv2.warpAffine(template.astype(np.float32), m, (box, box), flags=cv2.INTER_LINEAR)
+    mask = cv2.warpAffine(np.ones_like(template, dtype=np.float32), m, (box, box), flags=cv2.INTER_LINEAR)
+    fx0, fy0 = max(x0, 0), max(y0, 0)
+    fx1, fy1 = min(x0 + box, width), min(y0 + box, height)
+    patch = frame[fy0:fy1, fx0:fx1]
+    px, py = fx0 - x0, fy0 - y0
+    w_, m_ = warped[py:py + fy1 - fy0, px:px + fx1 - fx0], mask[py:py + fy1 - fy0, px:px + fx1 - fx0]
+    patch *= 1 - m_
+    patch += w_
