@@ -1,22 +1,28 @@
-"""`--hardware epuck`: the real-robot path, with the radio replaced by ptys and the camera by a
-node of the test that publishes what the emulated wheels did."""
+"""`--hardware epuck`: the real-robot path, with the radio replaced by ptys and the camera by a node of
+the test that publishes what the emulated wheels did: as poses (an external camera) or as rendered
+frames for the vision node the orchestrator starts."""
 
 import threading
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 import rclpy
 import yaml
 from conftest import SCENARIOS, processes_mentioning
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 
 from epuck_bridge.config import HardwareError, load_hardware
 from epuck_bridge.emulator import PtyRobot
 from iocs_agent import topics
 from iocs_agent.conversions import pose_to_msg
 from iocs_agent.scenario import load_scenario
+from iocs_bringup.bagread import extract_run, read_bag
 from iocs_bringup.orchestrator import run
+from iocs_vision.node import RenderedCameraNode
 
 
 def test_real_robot_path_converges_with_an_external_camera(tmp_path, domain_id):
@@ -43,7 +49,7 @@ def test_real_robot_path_converges_with_an_external_camera(tmp_path, domain_id):
     try:
         spinner.start()
         result = run(SCENARIOS / 'epuck_static.yaml', output_dir=tmp_path / 'runs', domain_id=domain_id,
-                     hardware='epuck', hardware_file=hardware, progress=lambda _line: None)
+                     hardware='epuck', hardware_file=hardware, camera_file='external', progress=lambda _line: None)
     finally:
         spinning.set()
         spinner.join(timeout=5)
@@ -55,6 +61,68 @@ def test_real_robot_path_converges_with_an_external_camera(tmp_path, domain_id):
     assert result.reason == 'converged', result.reason
     assert processes_mentioning(result.run_dir) == []
     # The bridges stopped the wheels when the run ended.
+    assert all(r.emulator.wheel_rates() == (0.0, 0.0) for r in robots)
+
+
+def test_real_robot_path_with_the_vision_node_as_pose_source(tmp_path, domain_id):
+    """The orchestrator starts the vision node from a camera file; the test's 'webcam' renders frames of
+    what the emulated wheels did, so the loop is camera -> vision -> agents -> bridges -> ptys -> robots."""
+    sc = load_scenario(SCENARIOS / 'epuck_static.yaml')
+    robots = [PtyRobot('epuck1', latency=0.003, pose=tuple(p)) for p in sc.initial.draw(4, min_separation=0.1)]
+    hardware = tmp_path / 'epuck.yaml'
+    hardware.write_text(yaml.safe_dump({'generation': 'epuck1', 'command_rate': 50, 'robots': [
+        {'agent': i, 'device': r.device} for i, r in enumerate(robots)]}))
+    camera_file = tmp_path / 'camera.yaml'
+    camera_file.write_text(yaml.safe_dump({'source': 'topic', 'view_margin': 0.15}))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    webcam = RenderedCameraNode(context=context, parameter_overrides=[
+        Parameter('scenario_file', value=str(SCENARIOS / 'epuck_static.yaml')), Parameter('view_margin', value=0.15)])
+    truth = rclpy.create_node('test_truth', context=context)
+    pubs = [truth.create_publisher(PoseStamped, topics.truth_topic(i), topics.publisher_qos('free')) for i in range(4)]
+
+    def publish_truth() -> None:
+        stamp = truth.get_clock().now().nanoseconds  # one stamp per frame: the camera draws complete frames
+        for pub, r in zip(pubs, robots, strict=True):
+            pub.publish(pose_to_msg(r.pose(), stamp))
+    truth.create_timer(0.02, publish_truth)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(webcam)
+    executor.add_node(truth)
+    spinning = threading.Event()
+
+    def spin() -> None:
+        while not spinning.is_set():
+            executor.spin_once(timeout_sec=0.01)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    start = [r.pose() for r in robots]
+    try:
+        spinner.start()
+        result = run(SCENARIOS / 'epuck_static.yaml', ['run.max_ticks=200'], output_dir=tmp_path / 'runs',
+                     domain_id=domain_id, hardware='epuck', hardware_file=hardware, camera_file=camera_file,
+                     progress=lambda _line: None)
+    finally:
+        spinning.set()
+        spinner.join(timeout=5)
+        executor.shutdown()
+        webcam.destroy_node()
+        truth.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for r in robots:
+            r.close()
+    assert processes_mentioning(result.run_dir) == []
+    assert result.reason == 'max_ticks', result.reason  # 4 s of a 30 s formation: the wiring, not convergence
+    assert 'orb detector for 4 agents' in (Path(result.run_dir) / 'logs' / 'vision.log').read_text()
+    data = extract_run(read_bag(result.bag_path))
+    # The vision node's poses of the robots (ticks are wall time; the test's 50 Hz frame timer shares
+    # the GIL with the orchestrator, so some ticks have no frame): where the robots stood at the start.
+    complete = np.flatnonzero(np.isfinite(data.poses[..., 0]).all(axis=1))
+    assert len(complete) >= 100
+    first = data.poses[complete[0]]
+    assert np.hypot(*(first[:, :2] - np.array(start)[:, :2]).T).max() < 0.004
+    moved = [np.hypot(*(r.pose()[:2] - p[:2])) for r, p in zip(robots, start, strict=True)]
+    assert max(moved) > 0.02  # the agents drove the emulated wheels on what the camera saw
     assert all(r.emulator.wheel_rates() == (0.0, 0.0) for r in robots)
 
 

@@ -120,3 +120,19 @@ def test_markers_command_writes_printable_images(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == [f'agent_{i}_orb.png' for i in range(3)]
     assert not np.array_equal(orb_template(0, 40), orb_template(1, 40))
     assert not np.array_equal(orb_template(0, 40), np.rot90(orb_template(0, 40), 2))
+
+
+@pytest.mark.parametrize('side', [30, 40])
+def test_aruco_tags_are_found_at_every_heading(side):
+    # Tags with uneven cells (22 px for 6 cells at side 30) lost tag 0 at axis-aligned headings.
+    templates = [aruco_template(i, side) for i in range(4)]
+    detector = ArucoDetector(4)
+    rng = np.random.default_rng(0)
+    for agent in range(4):
+        for heading in np.linspace(-math.pi, math.pi, 16, endpoint=False):
+            poses = np.full((4, 3), np.nan)
+            poses[agent] = (0.8, 0.6, heading)
+            frame, truth = render(poses, templates, ARENA, look=Look(noise=4, gradient=30), rng=rng)
+            hits = detector.detect(frame)
+            assert agent in hits, (agent, heading)
+            assert abs(math.remainder(hits[agent].heading - truth[agent, 2], 2 * math.pi)) < 0.05

@@ -98,3 +98,48 @@ def test_image_conversion_refuses_bad_images():
         image_to_array(Image(height=2, width=2, encoding='mono8', step=2, data=bytes(3)))
     rgb = Image(height=1, width=2, encoding='rgb8', step=6, data=bytes([1, 2, 3, 4, 5, 6]))
     assert image_to_array(rgb).tolist() == [[[3, 2, 1], [6, 5, 4]]]
+
+
+def test_vision_node_reads_a_video_file_and_survives_its_end(graph, tmp_path):
+    import cv2
+
+    ctx, nodes, executor = graph
+    video = tmp_path / 'arena.avi'
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*'MJPG'), 25.0, (640, 480))
+    assert writer.isOpened()
+    templates = [orb_template(i, 30) for i in range(4)]
+    for _ in range(10):
+        frame, _ = render(POSES, templates, FloorCalibration.for_arena(640, 480, 0.0025), look=Look(noise=2),
+                          rng=np.random.default_rng(1))
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    vision = VisionNode(context=ctx, parameter_overrides=[
+        Parameter('scenario_file', value=str(SCENARIOS / 'paper_static.yaml')), Parameter('source', value=str(video))])
+    listener = rclpy.create_node('listener', context=ctx)
+    nodes += [vision, listener]
+    executor.add_node(vision)
+    executor.add_node(listener)
+    got = []
+    listener.create_subscription(PoseStamped, topics.pose_topic(2), got.append, 100)
+    # The file ends after 10 frames; the node reopens it and keeps publishing.
+    assert spin_until(executor, lambda: vision.frames > 25 and len(got) > 20, seconds=20)
+    assert msg_to_pose(got[-1])[:2] == pytest.approx(POSES[2, :2], abs=0.004)
+
+
+def test_vision_node_keeps_running_when_the_camera_cannot_be_opened(graph, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    ctx, nodes, executor = graph
+    vision = VisionNode(context=ctx, parameter_overrides=[
+        Parameter('scenario_file', value=str(SCENARIOS / 'paper_static.yaml')),
+        Parameter('source', value=str(tmp_path / 'no-such-camera.avi'))])
+    listener = rclpy.create_node('listener', context=ctx)
+    nodes += [vision, listener]
+    executor.add_node(vision)
+    executor.add_node(listener)
+    diagnostics = []
+    listener.create_subscription(DiagnosticArray, topics.VISION_DIAGNOSTICS, diagnostics.append, 10)
+    assert spin_until(executor, lambda: len(diagnostics) >= 2, seconds=10)
+    status = diagnostics[-1].status[0]
+    assert status.message.startswith('0 frames') and status.level == status.WARN
+    assert {kv.key: kv.value for kv in status.values}['agent_0'] == 'lost'

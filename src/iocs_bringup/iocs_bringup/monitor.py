@@ -7,6 +7,7 @@ every agent's controlled point is within the per-axis box of its desired positio
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -137,6 +138,7 @@ class MonitorNode(Node):
         super().__init__('iocs_monitor', **node_kwargs)
         self.tracker = tracker
         self.goal_stamp_ns: int | None = None
+        self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last pose
         self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS,
                                  event_callbacks=topics.no_sub_events())
         qos = topics.subscriber_qos(mode) if mode == 'lockstep' else topics.publisher_qos(mode)
@@ -153,7 +155,13 @@ class MonitorNode(Node):
             return
         self.goal_stamp_ns = stamp_to_ns(msg.header.stamp)
 
+    def silent_agents(self, now: float, since: float, after: float = 1.0) -> list[int]:
+        """Agents without a pose for ``after`` s at ``now`` (``time.monotonic()``), counting from ``since``."""
+        return [i for i in range(self.tracker.formation.num_agents)
+                if now - max(self.last_pose_time.get(i, since), since) > after]
+
     def _on_pose(self, agent: int, msg: PoseStamped) -> None:
+        self.last_pose_time[agent] = time.monotonic()
         if self.goal_stamp_ns is None:
             return
         tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.tracker.control.dt)

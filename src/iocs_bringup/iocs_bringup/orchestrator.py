@@ -486,18 +486,22 @@ def _watch(monitor: MonitorNode, executor: Any, children: list[_Child], tracker:
     while True:
         executor.spin_once(timeout_sec=0.02)
         if tracker.done and (stop_on_convergence or tracker.out_of_ticks):
-            show(_progress_line(scenario, tracker, time.monotonic() - t0))
+            show(_progress_line(scenario, tracker, time.monotonic() - t0, []))
             return 'converged' if stop_on_convergence and tracker.converged_tick is not None else 'max_ticks'
         _check_children(children)
         now = time.monotonic()
         if now - t0 > scenario.run.wall_timeout:
             return 'wall_timeout'
         if now >= next_report:
-            show(_progress_line(scenario, tracker, now - t0))
+            show(_progress_line(scenario, tracker, now - t0, monitor.silent_agents(now, since=t0)))
             next_report = now + 1.0
 
 
-def _progress_line(scenario: Scenario, tracker: ConvergenceTracker, elapsed: float) -> str:
+def _progress_line(scenario: Scenario, tracker: ConvergenceTracker, elapsed: float, silent: list[int]) -> str:
+    """One status line; names the agents whose poses stopped (a camera that lost them, a dead robot)."""
+    if silent:
+        return (f'{scenario.name}: no pose for > 1 s of agent(s) {", ".join(map(str, silent))}: is every robot '
+                f'in view? (vision: /vision/diagnostics)')
     tick = tracker.last.tick if tracker.last else 0
     err = float(np.max(tracker.last.position_error)) if tracker.last else float('nan')
     rate = tick / elapsed if elapsed > 0 else 0.0

@@ -35,9 +35,13 @@ def orb_template(agent: int, size: int) -> NDArray[np.uint8]:
 
 
 def aruco_template(agent: int, size: int) -> NDArray[np.uint8]:
-    """The ArUco tag of ``agent`` (DICT_4X4_50), size x size, with a one-cell white quiet zone."""
+    """The ArUco tag of ``agent`` (DICT_4X4_50), size x size, on white (a quiet zone of half a cell or more).
+
+    The tag's 6 cells are a whole number of pixels each: with uneven cells (e.g. 22 px for 6 cells
+    at size 30) tag 0 was not detected at all at axis-aligned headings.
+    """
     dictionary = cv2.aruco.getPredefinedDictionary(ARUCO_DICTIONARY)
-    inner = size * 6 // 8
+    inner = (size // 7) * 6
     tag = cv2.aruco.generateImageMarker(dictionary, agent, inner)
     out = np.full((size, size), 255, dtype=np.uint8)
     off = (size - inner) // 2

@@ -8,7 +8,8 @@ VisionNode parameters:
         diameter in the image, from the scenario's ``robot.body_radius``; 40 px without one).
     view_margin (float, m, default 0): the ideal camera sees this much floor beyond the arena.
     source (str, default 'topic'): 'topic' (sensor_msgs/Image on ``image_topic``), a camera index
-        ('0'), or a video file / URL for cv2.VideoCapture.
+        ('0'), or a video file / URL for cv2.VideoCapture (a file plays at its frame rate and is
+        reopened at its end, as is a camera that stops).
     image_topic (str, default /camera/image_raw); image_reliability (reliable|best_effort, default
         reliable: see :func:`image_qos`).
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -206,12 +208,19 @@ class VisionNode(Node):
                                         throttle_duration_sec=10.0)
                 self._stop.wait(2.0)
                 continue
+            # A video file is played at its own frame rate (a camera or a stream paces itself).
+            fps = capture.get(cv2.CAP_PROP_FPS) if Path(source).is_file() else 0.0
+            period = 1.0 / fps if fps and fps > 0 else 0.0
+            next_frame = time.monotonic()
             while not self._stop.is_set():
                 ok, frame = capture.read()
                 if not ok:
                     self.get_logger().error(f'camera/video {source!r} stopped delivering frames; reopening')
                     break
                 self.process(frame, self.get_clock().now().nanoseconds)
+                if period:
+                    next_frame += period
+                    self._stop.wait(max(0.0, next_frame - time.monotonic()))
             capture.release()
             self._stop.wait(1.0)
 
@@ -232,11 +241,25 @@ class VisionNode(Node):
         self.diag_pub.publish(msg)
 
     def shutdown(self) -> None:
+        """Stop reading the camera (the capture thread ends within one frame or retry wait)."""
         self._stop.set()
+        capture = getattr(self, '_capture', None)
+        if capture is not None and capture is not threading.current_thread():
+            capture.join(timeout=3.0)
+
+    def destroy_node(self) -> None:
+        self.shutdown()
+        super().destroy_node()
 
 
 class RenderedCameraNode(Node):
-    """Frames of the simulator's true poses: markers on the robots, noise, blur, lighting."""
+    """Frames of the simulator's true poses: markers on the robots, noise, blur, lighting.
+
+    A frame is drawn once the poses of every robot with one stamp are in (the simulator publishes
+    all robots of a tick with the tick's stamp).
+    """
+
+    MAX_PENDING = 50  # incomplete stamps kept
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__('iocs_camera', **{**NODE_DEFAULTS, **node_kwargs})
@@ -274,6 +297,8 @@ class RenderedCameraNode(Node):
         stamp = stamp_to_ns(msg.header.stamp)
         slot = self.pending.setdefault(stamp, {})
         slot[agent] = msg_to_pose(msg)
+        if len(self.pending) > self.MAX_PENDING:  # stamps that never complete (a robot's pose is missing)
+            del self.pending[min(self.pending)]
         if len(slot) == self.n:
             for old in [s for s in self.pending if s <= stamp]:
                 del self.pending[old]
