@@ -25,7 +25,7 @@ lint: setup
 	@$(PY) -m ruff check src tests bench
 
 bench: setup
-	@$(ROS_ENV) $(PY) bench/lockstep_speed.py && $(ROS_ENV) $(PY) bench/free_running_latency.py && $(PY) bench/sweep_c.py && $(PY) bench/epuck_link.py && $(PY) bench/vision_detect.py
+	@$(ROS_ENV) $(PY) bench/lockstep_speed.py && $(ROS_ENV) $(PY) bench/free_running_latency.py && $(PY) bench/sweep_c.py && $(PY) bench/epuck_link.py && $(PY) bench/vision_detect.py && $(PY) bench/image_transport.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

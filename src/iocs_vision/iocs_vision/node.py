@@ -81,8 +81,10 @@ def marker_side_px(requested: int, body_radius: float, calibration: FloorCalibra
 def image_qos(reliability: str) -> QoSProfile:
     """QoS of camera frames: newest only (depth 1: a slow detector skips frames, never lags behind).
 
-    Reliable by default: a 0.5 MB frame is some 9 UDP fragments, and best effort lost 45-75 % of
-    frames at 50 Hz on this machine (reliable: none); best_effort matches sensor-data publishers.
+    Reliable by default: frames over Fast DDS's 512 kB shared-memory segment travel as UDP
+    fragments, and best effort then lost 56 % of 571 kB frames at 50 Hz here (reliable: none, but
+    p95 latency 18 ms against 3 ms under 512 kB; ``bench/image_transport.py``). best_effort
+    matches camera drivers that publish with sensor-data QoS.
     """
     policies = {'reliable': ReliabilityPolicy.RELIABLE, 'best_effort': ReliabilityPolicy.BEST_EFFORT}
     if reliability not in policies:
