@@ -3,13 +3,15 @@
 
 For ORB and ArUco, 4 and 6 markers of 40 px and of 30 px (an e-puck's 74 mm body at 2.5 mm/px), at
 several noise and blur levels; ORB is measured both tracking (window around the previous pose) and
-acquiring (no prediction: windows around marker-like blobs).
+acquiring (no prediction: windows around marker-like blobs). ``--snapshot PNG`` writes one annotated
+frame instead (docs/vision_frame.png).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import sys
 import time
 
 import cv2
@@ -18,7 +20,7 @@ import numpy as np
 from iocs_vision.calibration import FloorCalibration
 from iocs_vision.detect import ArucoDetector, OrbDetector
 from iocs_vision.markers import aruco_template, orb_template
-from iocs_vision.render import Look, render
+from iocs_vision.render import Look, annotate, render
 
 ARENA = FloorCalibration.for_arena(640, 480, 0.0025)
 MPP = 0.0025
@@ -34,7 +36,21 @@ def scenes(n: int, count: int, rng: np.random.Generator) -> list[np.ndarray]:
     return out
 
 
+def snapshot(path: str) -> None:
+    """One annotated frame: six 30 px ORB markers (two touching), noise 8, blur 5, found without a prediction."""
+    templates = [orb_template(i, 30) for i in range(6)]
+    poses = np.array([[0.40, 0.35, 0.3], [0.475, 0.36, 2.0], [1.0, 0.8, -2.0], [1.25, 0.3, 1.5], [0.5, 0.9, 3.0],
+                      [1.4, 1.0, -0.7]])
+    frame, _ = render(poses, templates, ARENA, look=Look(noise=8, blur=5, gradient=40), rng=np.random.default_rng(3))
+    hits = OrbDetector(templates).detect(frame)
+    cv2.imwrite(path, annotate(frame, hits, 30, len(templates)))
+    print(f'wrote {path}: found {sorted(hits)}')
+
+
 def main() -> None:
+    if len(sys.argv) == 3 and sys.argv[1] == '--snapshot':
+        snapshot(sys.argv[2])
+        return
     cv2.setNumThreads(1)
     print('detector       px  N  noise blur  found   pos p50/p95 [px] ([mm])   heading p50/p95 [rad]   fps')
     variants = (('orb', True), ('orb', False), ('aruco', False))

@@ -14,7 +14,14 @@ from iocs_agent import topics
 from iocs_agent.conversions import msg_to_pose, pose_to_msg
 from iocs_vision.calibration import FloorCalibration
 from iocs_vision.markers import orb_template
-from iocs_vision.node import IMAGE_TOPIC, RenderedCameraNode, VisionNode, array_to_image, image_to_array
+from iocs_vision.node import (
+    DEBUG_IMAGE_TOPIC,
+    IMAGE_TOPIC,
+    RenderedCameraNode,
+    VisionNode,
+    array_to_image,
+    image_to_array,
+)
 from iocs_vision.render import Look, render
 
 POSES = np.array([[0.4, 0.4, 0.3], [1.0, 0.8, -2.0], [1.2, 0.3, 1.5], [0.5, 0.9, 3.0]])
@@ -37,12 +44,15 @@ def graph(domain_id):
 def test_vision_node_turns_frames_into_world_poses(graph):
     ctx, nodes, executor = graph
     scenario = str(SCENARIOS / 'paper_static.yaml')
-    vision = VisionNode(context=ctx, parameter_overrides=[Parameter('scenario_file', value=scenario)])
+    vision = VisionNode(context=ctx, parameter_overrides=[Parameter('scenario_file', value=scenario),
+                                                          Parameter('debug_image', value=True)])
     feeder = rclpy.create_node('feeder', context=ctx)
     nodes += [vision, feeder]
     executor.add_node(vision)
     executor.add_node(feeder)
     assert vision.marker_size_px == 30  # the e-puck's 74 mm body at 2.5 mm/px
+    debug = []
+    feeder.create_subscription(Image, DEBUG_IMAGE_TOPIC, debug.append, 10)
     got = {}
     for i in range(4):
         feeder.create_subscription(PoseStamped, topics.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
@@ -57,6 +67,15 @@ def test_vision_node_turns_frames_into_world_poses(graph):
         assert abs(np.remainder(pose[2] - POSES[i, 2] + np.pi, 2 * np.pi) - np.pi) < 0.1  # 30 px: p95 0.045
         assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamp
         assert msg.header.frame_id == 'world'
+    # The debug image draws each detection: green around every marker.
+    assert spin_until(executor, lambda: bool(debug))
+    annotated = image_to_array(debug[-1])
+    assert debug[-1].encoding == 'bgr8' and annotated.shape == (480, 640, 3)
+    calibration = FloorCalibration.for_arena(640, 480, 0.0025)
+    for pose in POSES:
+        u, v = calibration.to_pixels(pose[:2])
+        patch = annotated[int(v) - 30:int(v) + 30, int(u) - 30:int(u) + 30]
+        assert np.any((patch[..., 1] > 150) & (patch[..., 0] < 50) & (patch[..., 2] < 50))
     # Bad frames are logged and skipped; the node keeps going.
     bad = Image(height=10, width=10, encoding='mono16', step=20, data=bytes(200))
     image_pub.publish(bad)

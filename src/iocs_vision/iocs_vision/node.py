@@ -10,6 +10,8 @@ VisionNode parameters:
     source (str, default 'topic'): 'topic' (sensor_msgs/Image on ``image_topic``), a camera index
         ('0'), or a video file / URL for cv2.VideoCapture (a file plays at its frame rate and is
         reopened at its end, as is a camera that stops).
+    debug_image (bool, default false): publish every frame with the detections drawn (bgr8) on
+        ``/vision/debug_image`` (rqt_image_view, Foxglove).
     image_topic (str, default /camera/image_raw); image_reliability (reliable|best_effort, default
         reliable: see :func:`image_qos`).
 
@@ -44,9 +46,10 @@ from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_vision.calibration import FloorCalibration, load_calibration
 from iocs_vision.detect import ArucoDetector, OrbDetector, check_frame
 from iocs_vision.markers import aruco_template, orb_template
-from iocs_vision.render import Look, render
+from iocs_vision.render import Look, annotate, render
 
 IMAGE_TOPIC = '/camera/image_raw'
+DEBUG_IMAGE_TOPIC = '/vision/debug_image'
 
 
 DEFAULT_MARKER_PX = 40  # marker side when neither the parameter nor the robot's body size gives one
@@ -106,12 +109,13 @@ def image_to_array(msg: Image) -> np.ndarray:
 
 
 def array_to_image(frame: np.ndarray, stamp_ns: int) -> Image:
+    """A sensor_msgs/Image of a grey (mono8) or BGR (bgr8) uint8 frame."""
     msg = Image()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = 'camera'
     msg.height, msg.width = frame.shape[:2]
-    msg.encoding = 'mono8'
-    msg.step = msg.width
+    msg.encoding = 'mono8' if frame.ndim == 2 else 'bgr8'
+    msg.step = msg.width * (1 if frame.ndim == 2 else 3)
     msg.data = frame.tobytes()
     return msg
 
@@ -133,6 +137,7 @@ class VisionNode(Node):
             description='QoS of the image subscription: reliable (large frames survive) or best_effort '
                         '(to match a camera driver publishing sensor-data QoS)'))
         self.declare_parameter('view_margin', 0.0, d(description='ideal camera: floor seen beyond the arena [m]'))
+        self.declare_parameter('debug_image', False, d(description=f'publish annotated frames on {DEBUG_IMAGE_TOPIC}'))
         path = str(self.get_parameter('scenario_file').value)
         if not path:
             raise ValueError('parameter scenario_file is not set')
@@ -154,6 +159,8 @@ class VisionNode(Node):
         self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos('free'))
                           for i in range(self.n)]
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.VISION_DIAGNOSTICS, 10)
+        self.debug_pub = (self.create_publisher(Image, DEBUG_IMAGE_TOPIC, image_qos('reliable'))
+                          if self.get_parameter('debug_image').value else None)
         self.predictions: dict[int, tuple[float, float]] = {}
         self.found_count = np.zeros(self.n, dtype=int)
         self.frames = 0
@@ -189,6 +196,8 @@ class VisionNode(Node):
             self.found_count[agent] += 1
         self.frames += 1
         self.latency_ms = (time.perf_counter() - start) * 1e3
+        if self.debug_pub is not None:
+            self.debug_pub.publish(array_to_image(annotate(frame, hits, self.marker_size_px, self.n), stamp_ns))
         return poses
 
     def _on_image(self, msg: Image) -> None:

@@ -1,4 +1,5 @@
-"""Rendered top-view camera frames with ground truth, for the simulation loop and the tests.
+"""Rendered top-view camera frames with ground truth, for the simulation loop and the tests, and
+frames annotated with what a detector found (the vision node's debug image, figures).
 
 Poses are given in the world frame and placed with a :class:`FloorCalibration`, so rendering and
 detection meet in the same conversion. Effects: background gradient (lighting), Gaussian noise,
@@ -10,6 +11,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -93,3 +95,24 @@ def _draw(frame: NDArray[np.float32], template: NDArray[np.uint8], cu: float, cv
     w_, m_ = warped[py:py + fy1 - fy0, px:px + fx1 - fx0], mask[py:py + fy1 - fy0, px:px + fx1 - fx0]
     patch *= 1 - m_
     patch += w_
+
+
+def annotate(frame: NDArray[np.uint8], detections: dict[int, Any], marker_px: int,
+             expected: int = 0) -> NDArray[np.uint8]:
+    """A BGR copy of a grey ``frame`` with every detection drawn: a circle around the marker, a line
+    along its heading and its agent id; agents below ``expected`` that are missing are listed."""
+    out = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR) if frame.ndim == 2 else frame.copy()
+    radius = max(4, int(0.75 * marker_px))
+    for agent, d in sorted(detections.items()):
+        centre = (int(round(d.u)), int(round(d.v)))
+        reach = 1.5 * radius
+        tip = (int(round(d.u + reach * math.cos(d.heading))), int(round(d.v - reach * math.sin(d.heading))))
+        cv2.circle(out, centre, radius, (0, 200, 0), 2, cv2.LINE_AA)
+        cv2.line(out, centre, tip, (0, 200, 0), 2, cv2.LINE_AA)
+        cv2.putText(out, str(agent), (centre[0] + radius, centre[1] - radius), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (0, 0, 255), 1, cv2.LINE_AA)
+    missing = [i for i in range(expected) if i not in detections]
+    if missing:
+        cv2.putText(out, 'lost: ' + ' '.join(map(str, missing)), (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                    (0, 0, 255), 2, cv2.LINE_AA)
+    return out
