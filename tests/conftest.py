@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -57,6 +59,24 @@ def spin_until(executor, condition, seconds: float = 10.0) -> bool:
     while time.monotonic() < end and not condition():
         executor.spin_once(timeout_sec=0.02)
     return bool(condition())
+
+
+@contextlib.contextmanager
+def spinning_in_background(executor) -> Iterator[None]:
+    """Spin ``executor`` in a thread while the block runs (e.g. a test's camera during a whole run)."""
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.01)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(timeout=5)
 
 
 @pytest.fixture

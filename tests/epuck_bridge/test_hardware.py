@@ -2,7 +2,6 @@
 the test that publishes what the emulated wheels did: as poses (an external camera) or as rendered
 frames for the vision node the orchestrator starts."""
 
-import threading
 import time
 from pathlib import Path
 
@@ -10,7 +9,7 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
-from conftest import SCENARIOS, processes_mentioning
+from conftest import SCENARIOS, processes_mentioning, spinning_in_background
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -39,20 +38,11 @@ def test_real_robot_path_converges_with_an_external_camera(tmp_path, domain_id):
                                        for pub, r in zip(pubs, robots, strict=True)])
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(camera)
-    spinning = threading.Event()
-
-    def spin() -> None:
-        while not spinning.is_set():
-            executor.spin_once(timeout_sec=0.01)
-
-    spinner = threading.Thread(target=spin, daemon=True)
     try:
-        spinner.start()
-        result = run(SCENARIOS / 'epuck_static.yaml', output_dir=tmp_path / 'runs', domain_id=domain_id,
-                     hardware='epuck', hardware_file=hardware, camera_file='external', progress=lambda _line: None)
+        with spinning_in_background(executor):
+            result = run(SCENARIOS / 'epuck_static.yaml', output_dir=tmp_path / 'runs', domain_id=domain_id,
+                         hardware='epuck', hardware_file=hardware, camera_file='external', progress=lambda _line: None)
     finally:
-        spinning.set()
-        spinner.join(timeout=5)
         executor.shutdown()
         camera.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -89,22 +79,13 @@ def test_real_robot_path_with_the_vision_node_as_pose_source(tmp_path, domain_id
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(webcam)
     executor.add_node(truth)
-    spinning = threading.Event()
-
-    def spin() -> None:
-        while not spinning.is_set():
-            executor.spin_once(timeout_sec=0.01)
-
-    spinner = threading.Thread(target=spin, daemon=True)
     start = [r.pose() for r in robots]
     try:
-        spinner.start()
-        result = run(SCENARIOS / 'epuck_static.yaml', ['run.max_ticks=200'], output_dir=tmp_path / 'runs',
-                     domain_id=domain_id, hardware='epuck', hardware_file=hardware, camera_file=camera_file,
-                     progress=lambda _line: None)
+        with spinning_in_background(executor):
+            result = run(SCENARIOS / 'epuck_static.yaml', ['run.max_ticks=200'], output_dir=tmp_path / 'runs',
+                         domain_id=domain_id, hardware='epuck', hardware_file=hardware, camera_file=camera_file,
+                         progress=lambda _line: None)
     finally:
-        spinning.set()
-        spinner.join(timeout=5)
         executor.shutdown()
         webcam.destroy_node()
         truth.destroy_node()
