@@ -19,6 +19,7 @@ setup(
     entry_points={
         'console_scripts': [
             'iocs-markers = iocs_vision.markers:main',
+            'iocs-calibrate = iocs_vision.calibrate:main',
         ],
     },
 )
