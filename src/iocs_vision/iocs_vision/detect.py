@@ -164,7 +164,6 @@ class OrbDetector:
         u, v = fit @ np.array([centre[0], centre[1], 1.0])
         return Detection(float(u), float(v), -math.atan2(fit[1, 0], fit[0, 0]), float(inliers.sum()))
 
-
     def _correlation(self, frame: Frame, agent: int, fit: NDArray) -> float:
         """Normalised cross-correlation of the template with the frame resampled at the fit."""
         template = self.templates[agent]
