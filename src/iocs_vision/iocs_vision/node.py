@@ -41,7 +41,7 @@ from sensor_msgs.msg import Image
 
 from iocs_agent import topics
 from iocs_agent.conversions import msg_to_pose, ns_to_stamp, pose_to_msg, stamp_to_ns
-from iocs_agent.scenario import load_scenario
+from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_vision.calibration import FloorCalibration, load_calibration
 from iocs_vision.detect import ArucoDetector, OrbDetector, check_frame
@@ -71,13 +71,14 @@ def scenario_camera(arena: Any, metres_per_pixel: float, margin: float) -> tuple
                                      *size), size
 
 
-def marker_side_px(requested: int, body_radius: float, calibration: FloorCalibration, at: tuple[float, float]) -> int:
+def marker_side_px(requested: int, scenario: Scenario, calibration: FloorCalibration) -> int:
     """The marker side in the image [px]: ``requested`` if > 0, else the robot's body diameter as
-    seen at world point ``at`` (a marker covers the robot's top), else DEFAULT_MARKER_PX."""
+    seen at the arena's centre (a marker covers the robot's top), else DEFAULT_MARKER_PX."""
     if requested > 0:
         return int(requested)
-    if body_radius > 0:
-        return max(16, int(round(calibration.length_in_pixels(2.0 * body_radius, at))))
+    if scenario.body_radius > 0:
+        centre = (scenario.arena.width / 2, scenario.arena.height / 2)
+        return max(16, int(round(calibration.length_in_pixels(2.0 * scenario.body_radius, centre))))
     return DEFAULT_MARKER_PX
 
 
@@ -147,8 +148,8 @@ class VisionNode(Node):
         margin = float(self.get_parameter('view_margin').value)
         self.calibration = (load_calibration(cal_file) if cal_file
                             else scenario_camera(sc.arena, sc.metres_per_pixel, margin)[0])
-        size = self.marker_size_px = marker_side_px(int(self.get_parameter('marker_size_px').value), sc.body_radius,
-                                                    self.calibration, (sc.arena.width / 2, sc.arena.height / 2))
+        size = self.marker_size_px = marker_side_px(int(self.get_parameter('marker_size_px').value), sc,
+                                                    self.calibration)
         kind = str(self.get_parameter('detector').value)
         if kind == 'orb':
             self.detector: Any = OrbDetector([orb_template(i, size) for i in range(self.n)])
@@ -286,8 +287,8 @@ class RenderedCameraNode(Node):
         self.n = sc.num_agents
         self.calibration, self.size = scenario_camera(sc.arena, sc.metres_per_pixel,
                                                       float(self.get_parameter('view_margin').value))
-        size = self.marker_size_px = marker_side_px(int(self.get_parameter('marker_size_px').value), sc.body_radius,
-                                                    self.calibration, (sc.arena.width / 2, sc.arena.height / 2))
+        size = self.marker_size_px = marker_side_px(int(self.get_parameter('marker_size_px').value), sc,
+                                                    self.calibration)
         make = orb_template if self.get_parameter('detector').value == 'orb' else aruco_template
         self.templates = [make(i, size) for i in range(self.n)]
         self.look = Look(noise=float(self.get_parameter('noise').value), blur=int(self.get_parameter('blur').value),
