@@ -12,9 +12,13 @@ from pathlib import Path
 
 import pytest
 
-# Before anything imports rclpy: localhost-only discovery and a domain of this test session.
+from iocs_bringup.processes import claim_domain
+
+# Before anything imports rclpy: localhost-only discovery and a domain of this test session that no
+# other process on the machine uses (claimed for the whole session, see iocs_bringup.processes).
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(101 + os.getpid() % 100))
+_SESSION_DOMAIN = claim_domain()
+os.environ['ROS_DOMAIN_ID'] = str(_SESSION_DOMAIN.domain_id)
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / 'config' / 'scenarios'
@@ -25,14 +29,18 @@ def scenario_path() -> Path:
     return SCENARIOS / 'paper_static.yaml'
 
 
-_domain_counter = [0]
+@pytest.fixture
+def domain_id() -> Iterator[int]:
+    """A ROS_DOMAIN_ID for one test's processes that nothing else on the machine uses."""
+    with claim_domain() as claim:
+        yield claim.domain_id
 
 
 @pytest.fixture
-def domain_id() -> int:
-    """A ROS_DOMAIN_ID for one test's processes, distinct from the session's and other tests'."""
-    _domain_counter[0] += 1
-    return 1 + (os.getpid() + 7 * _domain_counter[0]) % 100
+def second_domain_id() -> Iterator[int]:
+    """Another free ROS_DOMAIN_ID, for tests that run two systems."""
+    with claim_domain() as claim:
+        yield claim.domain_id
 
 
 def processes_mentioning(marker: str) -> list[int]:

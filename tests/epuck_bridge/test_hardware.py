@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 
 from epuck_bridge.config import HardwareError, load_hardware
 from epuck_bridge.emulator import PtyRobot
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import pose_to_msg
 from iocs_agent.scenario import load_scenario
 from iocs_bringup.bagread import extract_run, read_bag
@@ -33,7 +33,7 @@ def test_real_robot_path_converges_with_an_external_camera(tmp_path, domain_id):
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
     camera = rclpy.create_node('test_camera', context=context)
-    pubs = [camera.create_publisher(PoseStamped, topics.pose_topic(i), 10) for i in range(4)]
+    pubs = [camera.create_publisher(PoseStamped, names.pose_topic(i), 10) for i in range(4)]
     camera.create_timer(0.02, lambda: [pub.publish(pose_to_msg(r.pose(), camera.get_clock().now().nanoseconds))
                                        for pub, r in zip(pubs, robots, strict=True)])
     executor = SingleThreadedExecutor(context=context)
@@ -69,7 +69,7 @@ def test_real_robot_path_with_the_vision_node_as_pose_source(tmp_path, domain_id
     webcam = RenderedCameraNode(context=context, parameter_overrides=[
         Parameter('scenario_file', value=str(SCENARIOS / 'epuck_static.yaml')), Parameter('view_margin', value=0.15)])
     truth = rclpy.create_node('test_truth', context=context)
-    pubs = [truth.create_publisher(PoseStamped, topics.truth_topic(i), topics.publisher_qos('free')) for i in range(4)]
+    pubs = [truth.create_publisher(PoseStamped, names.truth_topic(i), qos.publisher_qos('free')) for i in range(4)]
 
     def publish_truth() -> None:
         stamp = truth.get_clock().now().nanoseconds  # one stamp per frame: the camera draws complete frames

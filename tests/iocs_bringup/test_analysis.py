@@ -22,8 +22,8 @@ from iocs_bringup.orchestrator import run
 def recorded(tmp_path_factory):
     from conftest import SCENARIOS
     out = tmp_path_factory.mktemp('runs')
-    first = run(SCENARIOS / 'paper_static.yaml', output_dir=out, domain_id=91, progress=lambda _l: None)
-    second = run(SCENARIOS / 'paper_static.yaml', ['control.update_step=2.0'], output_dir=out, domain_id=92,
+    first = run(SCENARIOS / 'paper_static.yaml', output_dir=out, progress=lambda _l: None)
+    second = run(SCENARIOS / 'paper_static.yaml', ['control.update_step=2.0'], output_dir=out,
                  progress=lambda _l: None)
     assert first.converged and second.converged
     return first, second

@@ -12,7 +12,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from visualization_msgs.msg import Marker, MarkerArray
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import formation_to_msg, pose_to_msg
 from iocs_agent.formation import Formation, Phase, two_predecessor_graph
 from iocs_bringup.live import MARKER_TOPIC, LiveViewNode
@@ -42,11 +42,11 @@ def graph(domain_id):
 def test_view_draws_what_the_agents_publish(graph):
     view, feeder, executor = graph
     formation = Formation(3, two_predecessor_graph(3), (Phase(0, DESIRED),))
-    goal_pub = feeder.create_publisher(type(formation_to_msg(formation, 0.02, 0)), topics.GOAL_TOPIC, topics.GOAL_QOS)
+    goal_pub = feeder.create_publisher(type(formation_to_msg(formation, 0.02, 0)), names.GOAL_TOPIC, qos.GOAL_QOS)
     goal_pub.publish(formation_to_msg(formation, 0.02, 0))
     assert spin_until(executor, lambda: view.formation is not None)
-    pose_pubs = [feeder.create_publisher(PoseStamped, topics.pose_topic(i), 10) for i in range(3)]
-    state_pubs = [feeder.create_publisher(AgentState, topics.state_topic(i), 10) for i in range(3)]
+    pose_pubs = [feeder.create_publisher(PoseStamped, names.pose_topic(i), 10) for i in range(3)]
+    state_pubs = [feeder.create_publisher(AgentState, names.state_topic(i), 10) for i in range(3)]
     got = []
     feeder.create_subscription(MarkerArray, MARKER_TOPIC, got.append, 10)
     poses = np.array([[0.2, 0.3, 0.0], [0.4, 0.5, np.pi / 2], [0.6, 0.1, np.pi]])

@@ -9,7 +9,7 @@ from geometry_msgs.msg import Twist
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_sim.node import SimNode
 
 
@@ -29,7 +29,7 @@ def start(graph, scenario_path, overrides):
     ctx, nodes, executor = graph
     sim = SimNode(str(scenario_path), context=ctx, parameter_overrides=[Parameter('autostart', value=True)])
     driver = rclpy.create_node('driver', context=ctx)
-    pubs = [driver.create_publisher(Twist, topics.cmd_topic(i), topics.command_qos(sim.mode)) for i in range(4)]
+    pubs = [driver.create_publisher(Twist, names.cmd_topic(i), qos.command_qos(sim.mode)) for i in range(4)]
     nodes += [sim, driver]
     executor.add_node(sim)
     executor.add_node(driver)

@@ -10,7 +10,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_pose, pose_to_msg
 from iocs_vision.calibration import FloorCalibration
 from iocs_vision.markers import orb_template
@@ -55,7 +55,7 @@ def test_vision_node_turns_frames_into_world_poses(graph):
     feeder.create_subscription(Image, DEBUG_IMAGE_TOPIC, debug.append, 10)
     got = {}
     for i in range(4):
-        feeder.create_subscription(PoseStamped, topics.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
+        feeder.create_subscription(PoseStamped, names.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
     image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, 10)
     frame, _ = render(POSES, [orb_template(i, 30) for i in range(4)], FloorCalibration.for_arena(640, 480, 0.0025),
                       look=Look(noise=4), rng=np.random.default_rng(1))
@@ -97,7 +97,7 @@ def test_rendered_camera_draws_the_true_poses(graph):
     executor.add_node(feeder)
     images = []
     feeder.create_subscription(Image, IMAGE_TOPIC, images.append, 10)
-    pubs = [feeder.create_publisher(PoseStamped, topics.truth_topic(i), topics.publisher_qos('free')) for i in range(4)]
+    pubs = [feeder.create_publisher(PoseStamped, names.truth_topic(i), qos.publisher_qos('free')) for i in range(4)]
 
     def publish():
         for i, pub in enumerate(pubs):
@@ -139,7 +139,7 @@ def test_vision_node_reads_a_video_file_and_survives_its_end(graph, tmp_path):
     executor.add_node(vision)
     executor.add_node(listener)
     got = []
-    listener.create_subscription(PoseStamped, topics.pose_topic(2), got.append, 100)
+    listener.create_subscription(PoseStamped, names.pose_topic(2), got.append, 100)
     # The file ends after 10 frames; the node reopens it and keeps publishing.
     assert spin_until(executor, lambda: vision.frames > 25 and len(got) > 20, seconds=20)
     assert msg_to_pose(got[-1])[:2] == pytest.approx(POSES[2, :2], abs=0.004)
@@ -157,7 +157,7 @@ def test_vision_node_keeps_running_when_the_camera_cannot_be_opened(graph, tmp_p
     executor.add_node(vision)
     executor.add_node(listener)
     diagnostics = []
-    listener.create_subscription(DiagnosticArray, topics.VISION_DIAGNOSTICS, diagnostics.append, 10)
+    listener.create_subscription(DiagnosticArray, names.VISION_DIAGNOSTICS, diagnostics.append, 10)
     assert spin_until(executor, lambda: len(diagnostics) >= 2, seconds=10)
     status = diagnostics[-1].status[0]
     assert status.message.startswith('0 frames') and status.level == status.WARN

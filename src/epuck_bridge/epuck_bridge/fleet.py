@@ -28,13 +28,13 @@ from std_srvs.srv import Trigger
 
 from epuck_bridge.emulator import PtyRobot
 from epuck_bridge.kinematics import EpuckGeometry
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import formation_to_msg, pose_to_msg
 from iocs_agent.scenario import load_scenario, resolved_yaml
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
 
-NODE_NAME = 'iocs_emulated_fleet'
+NODE_NAME = names.FLEET_NODE
 
 
 class FleetNode(Node):
@@ -68,13 +68,13 @@ class FleetNode(Node):
             with open(partial, 'w') as f:
                 yaml.safe_dump({f'agent_{i}': r.device for i, r in enumerate(self.robots)}, f)
             os.replace(partial, devices_file)
-        pub_qos = topics.publisher_qos('free')
-        self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), pub_qos)
+        pub_qos = qos.publisher_qos('free')
+        self.pose_pubs = [self.create_publisher(PoseStamped, names.pose_topic(i), pub_qos)
                           for i in range(sc.num_agents)] if emulate else []
-        self.goal_pub = self.create_publisher(FormationGoal, topics.GOAL_TOPIC, topics.GOAL_QOS)
-        self.scenario_pub = self.create_publisher(String, topics.SCENARIO_TOPIC, topics.GOAL_QOS)
+        self.goal_pub = self.create_publisher(FormationGoal, names.GOAL_TOPIC, qos.GOAL_QOS)
+        self.scenario_pub = self.create_publisher(String, names.SCENARIO_TOPIC, qos.GOAL_QOS)
         self.scenario_pub.publish(String(data=resolved_yaml(sc)))
-        self.create_service(Trigger, topics.START_SERVICE, self._on_start)
+        self.create_service(Trigger, names.START_SERVICE, self._on_start)
         self.started = False
         if emulate:
             self.get_logger().info(f'{len(self.robots)} emulated {generation} robots: '

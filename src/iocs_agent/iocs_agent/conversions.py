@@ -9,8 +9,8 @@ from numpy.typing import NDArray
 
 from iocs_agent.formation import Formation, Phase
 from iocs_agent.geometry import quaternion_to_yaw, yaw_to_quaternion
+from iocs_agent.names import WORLD_FRAME
 from iocs_agent.runtime import CommandOut, StateOut
-from iocs_agent.topics import WORLD_FRAME
 from iocs_msgs.msg import AgentState, FormationGoal, FormationPhase
 
 FloatArray = NDArray[np.float64]

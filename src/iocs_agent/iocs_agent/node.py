@@ -24,7 +24,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
 from iocs_agent.runtime import AgentCore, CommandOut, InputError
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
@@ -41,7 +41,7 @@ class AgentNode(Node):
         overrides = list(node_kwargs.pop('parameter_overrides', []))
         if agent_id is not None:
             overrides.append(Parameter('agent_id', value=int(agent_id)))
-            node_kwargs.setdefault('namespace', topics.agent_namespace(agent_id))
+            node_kwargs.setdefault('namespace', names.agent_namespace(agent_id))
         if scenario_file is not None:
             overrides.append(Parameter('scenario_file', value=str(scenario_file)))
         super().__init__('iocs_agent', parameter_overrides=overrides, **{**NODE_DEFAULTS, **node_kwargs})
@@ -66,19 +66,19 @@ class AgentNode(Node):
         self._pending: CommandOut | None = None
         self._stopped = True
 
-        pub_events, sub_events = topics.no_pub_events(), topics.no_sub_events()
-        self.state_pub = self.create_publisher(AgentState, 'state', topics.publisher_qos(self.mode),
+        pub_events, sub_events = qos.no_pub_events(), qos.no_sub_events()
+        self.state_pub = self.create_publisher(AgentState, 'state', qos.publisher_qos(self.mode),
                                                event_callbacks=pub_events)
-        self.cmd_pub = self.create_publisher(Twist, 'cmd_vel', topics.command_qos(self.mode),
+        self.cmd_pub = self.create_publisher(Twist, 'cmd_vel', qos.command_qos(self.mode),
                                              event_callbacks=pub_events)
-        sub_qos = topics.subscriber_qos(self.mode)
+        sub_qos = qos.subscriber_qos(self.mode)
         for agent in [self.agent_id, *self.neighbours]:
-            self.create_subscription(PoseStamped, topics.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
+            self.create_subscription(PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
                                      sub_qos, event_callbacks=sub_events)
         for agent in self.neighbours:
-            self.create_subscription(AgentState, topics.state_topic(agent), lambda msg, a=agent: self._on_state(a, msg),
+            self.create_subscription(AgentState, names.state_topic(agent), lambda msg, a=agent: self._on_state(a, msg),
                                      sub_qos, event_callbacks=sub_events)
-        self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS,
+        self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
         if self.mode == 'lockstep':
             self._retry = self.create_timer(0.01, self._flush_command)

@@ -18,9 +18,10 @@ from numpy.typing import NDArray
 from iocs_agent.formation import position_errors
 from iocs_agent.geometry import rotate, wrap_angle
 from iocs_agent.law import ControlParams, controlled_point
+from iocs_agent.names import CLOCK_TOPIC
 from iocs_agent.units import m_to_px
 from iocs_bringup.bagread import RunData
-from iocs_bringup.monitor import ConvergenceTracker
+from iocs_bringup.tracker import ConvergenceTracker
 
 FloatArray = NDArray[np.float64]
 
@@ -112,7 +113,7 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
     pose_to_cmd = (run.command_receive_ns - run.pose_receive_ns) / 1e6
     valid = (run.command_receive_ns >= 0) & (run.pose_receive_ns >= 0)
     latency['pose_to_command_ms'] = _stats(pose_to_cmd[valid])
-    lockstep = '/clock' in run.contents.topics
+    lockstep = CLOCK_TOPIC in run.contents.topics
     if not lockstep:  # stamps are wall time: camera (or sim) to recorder
         ok = (run.pose_receive_ns >= 0) & (run.pose_stamp_ns >= 0)
         latency['pose_stamp_to_recorder_ms'] = _stats((run.pose_receive_ns - run.pose_stamp_ns)[ok] / 1e6)

@@ -18,9 +18,9 @@ from numpy.typing import NDArray
 from iocs_agent.conversions import msg_to_formation, stamp_to_ns
 from iocs_agent.formation import Formation
 from iocs_agent.geometry import quaternion_to_yaw
+from iocs_agent.names import CLOCK_TOPIC, GOAL_TOPIC, SCENARIO_TOPIC, parse_agent_topic, parse_truth_topic
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, ScenarioError, scenario_from_yaml
-from iocs_agent.topics import TRUTH_PREFIX
 from iocs_bringup.bag import BagError, iocs_typestore
 
 FloatArray = NDArray[np.float64]
@@ -174,26 +174,19 @@ class RunData:
         return self.poses.shape[0]
 
 
-def _agent_of(topic: str) -> int | None:
-    parts = topic.split('/')
-    if len(parts) == 3 and parts[1].startswith('agent_') and parts[1][6:].isdigit():
-        return int(parts[1][6:])
-    return None
-
-
 def extract_run(contents: BagContents) -> RunData:
     """Arrange a bag's messages by tick. Raises BagError without a formation goal or poses."""
     store = iocs_typestore()
     scenario = None
     goal = None
     for topic, _, data in contents.messages:
-        if topic == '/iocs/scenario' and scenario is None:
+        if topic == SCENARIO_TOPIC and scenario is None:
             text = store.deserialize_cdr(data, 'std_msgs/msg/String').data
             try:
                 scenario = scenario_from_yaml(text, source=f'{contents.path} (recorded scenario)')
             except ScenarioError:
                 scenario = None
-        elif topic == '/formation_goal' and goal is None:
+        elif topic == GOAL_TOPIC and goal is None:
             goal = store.deserialize_cdr(data, 'iocs_msgs/msg/FormationGoal')
     if goal is None:
         raise BagError(f'{contents.path}: no /formation_goal: not a bag of an iocs run, or cut before the start')
@@ -213,18 +206,18 @@ def extract_run(contents: BagContents) -> RunData:
     commands: dict[int, list[tuple[int, FloatArray]]] = {i: [] for i in range(n)}
     truth: dict[tuple[int, int], FloatArray] = {}
     for topic, t, data in contents.messages:
-        if topic.startswith(TRUTH_PREFIX + '/'):
-            agent = _agent_of(topic[len(TRUTH_PREFIX):])
-            if agent is not None and agent < n:
+        agent = parse_truth_topic(topic)
+        if agent is not None:
+            if agent < n:
                 m = store.deserialize_cdr(data, 'geometry_msgs/msg/PoseStamped')
                 q = m.pose.orientation
                 truth[(tick_of(m.header.stamp), agent)] = np.array(
                     [m.pose.position.x, m.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
             continue
-        agent = _agent_of(topic)
-        if agent is None or agent >= n:
+        parsed = parse_agent_topic(topic)
+        if parsed is None or parsed[0] >= n:
             continue
-        kind = topic.rsplit('/', 1)[1]
+        agent, kind = parsed
         if kind == 'pose':
             m = store.deserialize_cdr(data, 'geometry_msgs/msg/PoseStamped')
             q = m.pose.orientation
@@ -262,7 +255,7 @@ def extract_run(contents: BagContents) -> RunData:
             held[k, i] = (m.held_target.x, m.held_target.y)
     cmd = np.full((ticks, n, 2), np.nan)
     cmd_recv = np.full((ticks, n), -1, dtype=np.int64)
-    lockstep = '/clock' in contents.topics or (scenario is not None and scenario.run.mode == 'lockstep')
+    lockstep = CLOCK_TOPIC in contents.topics or (scenario is not None and scenario.run.mode == 'lockstep')
     for i in range(n):
         if lockstep:
             # Exactly one command per tick, in order: the j-th command is the one of tick j.

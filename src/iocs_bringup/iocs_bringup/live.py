@@ -28,7 +28,7 @@ from rclpy.node import Node
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_formation, msg_to_pose, stamp_to_ns
 from iocs_agent.formation import Formation
 from iocs_agent.geometry import rotate
@@ -67,7 +67,7 @@ def markers(view: dict[str, Any], stamp: Any) -> MarkerArray:
 
     def marker(ns: str, mid: int, kind: int, colour: str, scale: tuple[float, float, float]) -> Marker:
         m = Marker()
-        m.header.frame_id = topics.WORLD_FRAME
+        m.header.frame_id = names.WORLD_FRAME
         m.header.stamp = stamp
         m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
         m.scale.x, m.scale.y, m.scale.z = scale
@@ -128,8 +128,8 @@ class LiveViewNode(Node):
         self.trails: dict[int, deque] = {}
         self.tick: int | None = None
         self.lock = threading.Lock()
-        self.create_subscription(FormationGoal, topics.GOAL_TOPIC, self._on_goal, topics.GOAL_QOS)
-        self.create_subscription(String, topics.SCENARIO_TOPIC, self._on_scenario, topics.GOAL_QOS)
+        self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS)
+        self.create_subscription(String, names.SCENARIO_TOPIC, self._on_scenario, qos.GOAL_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, MARKER_TOPIC, 10)
         self.create_timer(1.0 / float(self.get_parameter('rate').value), self._publish_markers)
         node = self
@@ -181,10 +181,11 @@ class LiveViewNode(Node):
             self.goal_stamp_ns = stamp_to_ns(msg.header.stamp)
             self.dt = msg.dt
         if first:
-            qos = topics.subscriber_qos('free')  # best effort, newest: matches any pose source
+            pose_qos = qos.subscriber_qos('free')  # best effort, newest: matches any pose source
             for i in range(formation.num_agents):
-                self.create_subscription(PoseStamped, topics.pose_topic(i), lambda m, i=i: self._on_pose(i, m), qos)
-                self.create_subscription(AgentState, topics.state_topic(i), lambda m, i=i: self._on_state(i, m), qos)
+                self.create_subscription(PoseStamped, names.pose_topic(i), lambda m, i=i: self._on_pose(i, m), pose_qos)
+                self.create_subscription(AgentState, names.state_topic(i), lambda m, i=i: self._on_state(i, m),
+                                         pose_qos)
 
     def _on_pose(self, agent: int, msg: PoseStamped) -> None:
         pose = msg_to_pose(msg)

@@ -18,11 +18,9 @@ after a grace period) and the bag is closed last.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -37,11 +35,13 @@ import yaml
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
-from iocs_agent import topics
+from iocs_agent import names
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
 from iocs_agent.units import m_to_px
-from iocs_bringup.monitor import ConvergenceTracker, MonitorNode
+from iocs_bringup.monitor import MonitorNode
+from iocs_bringup.processes import Child, DomainError, claim_domain, ros_environment, scoped_environment, stop_children
 from iocs_bringup.recorder import NODE_NAME as RECORDER_NODE
+from iocs_bringup.tracker import ConvergenceTracker
 from iocs_vision.config import CameraConfig, CameraConfigError, load_camera_config
 
 EXIT_CONVERGED = 0
@@ -89,86 +89,21 @@ class RunResult:
 
 def recorded_topics(num_agents: int, mode: str) -> dict[str, str]:
     """Topic -> type of everything a run records."""
-    out = {topics.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', topics.SCENARIO_TOPIC: 'std_msgs/msg/String'}
+    out = {names.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', names.SCENARIO_TOPIC: 'std_msgs/msg/String'}
     if mode == 'lockstep':
-        out[topics.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
+        out[names.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
     for i in range(num_agents):
-        out[topics.pose_topic(i)] = 'geometry_msgs/msg/PoseStamped'
-        out[topics.state_topic(i)] = 'iocs_msgs/msg/AgentState'
-        out[topics.cmd_topic(i)] = 'geometry_msgs/msg/Twist'
+        out[names.pose_topic(i)] = 'geometry_msgs/msg/PoseStamped'
+        out[names.state_topic(i)] = 'iocs_msgs/msg/AgentState'
+        out[names.cmd_topic(i)] = 'geometry_msgs/msg/Twist'
     return out
-
-
-def default_domain_id() -> int:
-    """A domain id for this run (1..100, from the pid), so that parallel runs do not meet."""
-    return 1 + os.getpid() % 100
-
-
-def ros_environment(domain_id: int, discovery_range: str = 'LOCALHOST') -> dict[str, str]:
-    """The environment of every ROS process of a run."""
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
-    env['ROS_DOMAIN_ID'] = str(domain_id)
-    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
-
-
-def _die_with_parent() -> None:
-    """In the child: get SIGTERM if the orchestrator dies, even by SIGKILL (Linux)."""
-    try:
-        libc = ctypes.CDLL('libc.so.6', use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-class _Child:
-    """One child process, its log file and how to end it."""
-
-    def __init__(self, name: str, argv: list[str], env: dict[str, str], log_path: Path) -> None:
-        self.name = name
-        self.log_path = log_path
-        self.log = log_path.open('wb')
-        self.proc = subprocess.Popen(argv, env=env, stdout=self.log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True,
-                                     preexec_fn=_die_with_parent)
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def tail(self, lines: int = 15) -> str:
-        try:
-            return '\n'.join(self.log_path.read_text(errors='replace').splitlines()[-lines:])
-        except OSError:
-            return ''
-
-    def cpu_seconds(self) -> float:
-        """User + system CPU time [s] used so far (0 once the process has gone)."""
-        try:
-            fields = Path(f'/proc/{self.proc.pid}/stat').read_text().rsplit(')', 1)[1].split()
-        except OSError:
-            return 0.0
-        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-    def interrupt(self) -> None:
-        if self.alive():
-            self.proc.send_signal(signal.SIGINT)
-
-    def wait_or_kill(self, deadline: float) -> None:
-        try:
-            self.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        self.log.close()
 
 
 def _ros_params_file(path: Path, scenario_file: Path, scenario: Scenario, bag_path: Path | None,
                      record: dict[str, str]) -> Path:
     params: dict[str, Any] = {'/**': {'ros__parameters': {'scenario_file': str(scenario_file)}}}
     for i in range(scenario.num_agents):
-        params[f'{topics.agent_namespace(i)}/iocs_agent'] = {'ros__parameters': {'agent_id': i}}
+        params[f'{names.agent_namespace(i)}/iocs_agent'] = {'ros__parameters': {'agent_id': i}}
     if bag_path is not None:
         params[f'/{RECORDER_NODE}'] = {'ros__parameters': {
             'bag_path': str(bag_path), 'topics': [f'{t}={m}' for t, m in record.items()], 'flush_period': 0.5}}
@@ -209,7 +144,7 @@ def run(
         scenario_path: the scenario YAML.
         overrides: ``section.key=value`` changes to the scenario (e.g. ``control.iocs=false``).
         output_dir: where the run directory (scenario, params, logs, bag, summary) is created.
-        domain_id: ROS_DOMAIN_ID of the run; default from the pid.
+        domain_id: ROS_DOMAIN_ID of the run; default: a domain nobody on this machine uses.
         discovery_range: ROS_AUTOMATIC_DISCOVERY_RANGE; keep LOCALHOST on shared machines.
         record: write a bag.
         seed: initial-pose seed, overriding the scenario's.
@@ -248,9 +183,11 @@ def run(
         default = CONFIG_DIR / 'hardware' / 'epuck.yaml'
         links = load_hardware(hardware_file or default, scenario.num_agents)
     show = progress or _stderr_progress(sys.stderr)
-    domain = default_domain_id() if domain_id is None else int(domain_id)
-    if not 0 <= domain <= 232:
-        raise ValueError(f'domain_id must be in 0..232, got {domain}')
+    try:
+        claim = claim_domain(domain_id)
+    except DomainError as exc:
+        raise ValueError(str(exc)) from None
+    domain = claim.domain_id
     stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
     run_dir = Path(output_dir) / f'{scenario.name}-{stamp}-{os.getpid()}'
     (run_dir / 'logs').mkdir(parents=True)
@@ -258,21 +195,18 @@ def run(
     mode = scenario.run.mode
     record_topics = recorded_topics(scenario.num_agents, mode)
     if hardware != 'sim':
-        record_topics.update({f'{topics.agent_namespace(i)}/odom': 'nav_msgs/msg/Odometry'
+        record_topics.update({f'{names.agent_namespace(i)}/odom': 'nav_msgs/msg/Odometry'
                               for i in range(scenario.num_agents)})
     if vision is not None:
-        record_topics[topics.VISION_DIAGNOSTICS] = 'diagnostic_msgs/msg/DiagnosticArray'
+        record_topics[names.VISION_DIAGNOSTICS] = 'diagnostic_msgs/msg/DiagnosticArray'
     if hardware == 'sim' and vision is not None:
-        record_topics.update({topics.truth_topic(i): 'geometry_msgs/msg/PoseStamped'
+        record_topics.update({names.truth_topic(i): 'geometry_msgs/msg/PoseStamped'
                               for i in range(scenario.num_agents)})
     bag_path = run_dir / 'bag' if record else None
     params_file = _ros_params_file(run_dir / 'params.yaml', scenario_file.resolve(), scenario,
                                    bag_path.resolve() if bag_path else None, record_topics)
 
     env = ros_environment(domain, discovery_range)
-    # This process joins the run's graph too (the monitor): same domain and discovery range.
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
-    os.environ['ROS_DOMAIN_ID'] = str(domain)
 
     py = sys.executable
     ros_args = ['--ros-args', '--params-file', str(params_file)]
@@ -283,7 +217,7 @@ def run(
     devices_file = run_dir / 'devices.yaml'
     if hardware == 'sim':
         specs.append(('sim', [py, '-m', 'iocs_sim.node', *sim_args,
-                              *(['-p', f'pose_prefix:={topics.TRUTH_PREFIX}'] if vision is not None else [])]))
+                              *(['-p', f'pose_prefix:={names.TRUTH_PREFIX}'] if vision is not None else [])]))
         if vision is not None:
             specs.append(('camera', [py, '-m', 'iocs_vision.camera', *ros_args,
                                      *_parameter_args(vision.camera_parameters())]))
@@ -298,13 +232,15 @@ def run(
         specs.append(('view', [py, '-m', 'iocs_bringup.live', '--ros-args', '-p', f'port:={view_port}']))
     for i in range(scenario.num_agents):
         specs.append((f'agent_{i}', [py, '-m', 'iocs_agent.node', *ros_args, '-r',
-                                     f'__ns:={topics.agent_namespace(i)}']))
+                                     f'__ns:={names.agent_namespace(i)}']))
 
     tracker = ConvergenceTracker(scenario.formation, scenario.control, scenario.run.convergence_box,
                                  scenario.run.max_ticks, scenario.arena)
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    children: list[_Child] = []
+    # This process joins the run's graph too (the monitor): same domain and discovery range.
+    with scoped_environment({'ROS_AUTOMATIC_DISCOVERY_RANGE': discovery_range, 'ROS_DOMAIN_ID': str(domain)}):
+        rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    children: list[Child] = []
     monitor: MonitorNode | None = None
     started = time.monotonic()
     reason = 'error: not started'
@@ -316,10 +252,10 @@ def run(
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(monitor)
         for name, argv in specs:
-            children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
+            children.append(Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
         if hardware != 'sim':
             for name, argv in _bridge_specs(devices_file, children, scenario.num_agents, startup_timeout, links):
-                children.append(_Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
+                children.append(Child(name, argv, env, run_dir / 'logs' / f'{name}.log'))
         if hardware == 'epuck' and vision is None:
             show(f'{scenario.name}: waiting for an external camera: poses on /agent_<i>/pose')
         show(f'{scenario.name}: started {len(children)} processes (ROS_DOMAIN_ID={domain}), waiting for the graph')
@@ -341,10 +277,11 @@ def run(
             # The recorder may be a few messages behind; they are lost once their publishers exit.
             # (In lock-step the sim holds at its last tick meanwhile.)
             time.sleep(DRAIN_SECONDS)
-        _stop_children(children)
+        stop_children(children, last=('recorder',))
         if monitor is not None:
             monitor.destroy_node()
         rclpy.try_shutdown(context=context)
+        claim.release()
         signal.signal(signal.SIGTERM, previous_sigterm)
     wall = time.monotonic() - started
     result = RunResult(
@@ -403,14 +340,14 @@ def _raise_on_sigterm() -> Any:
         return signal.getsignal(signal.SIGTERM)
 
 
-def _check_children(children: list[_Child]) -> None:
+def _check_children(children: list[Child]) -> None:
     for child in children:
         if not child.alive():
             raise RunError(f'{child.name} exited with code {child.proc.returncode}; '
                            f'its log ({child.log_path}) ends:\n{child.tail()}')
 
 
-def _bridge_specs(devices_file: Path, children: list[_Child], n: int, timeout: float,
+def _bridge_specs(devices_file: Path, children: list[Child], n: int, timeout: float,
                   links: Any = None) -> list[tuple[str, list[str]]]:
     """One bridge process per robot: on the pty the emulated fleet wrote for it, or as configured."""
     if links is not None:
@@ -427,14 +364,14 @@ def _bridge_specs(devices_file: Path, children: list[_Child], n: int, timeout: f
         devices = yaml.safe_load(devices_file.read_text())
         extra = ['-p', 'command_rate:=50.0']
     return [(f'bridge_{i}', [sys.executable, '-m', 'epuck_bridge.node', '--ros-args', '-r',
-                             f'__ns:={topics.agent_namespace(i)}', '-p', f'device:={devices[f"agent_{i}"]}', *extra])
+                             f'__ns:={names.agent_namespace(i)}', '-p', f'device:={devices[f"agent_{i}"]}', *extra])
             for i in range(n)]
 
 
-def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child], n: int,
+def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[Child], n: int,
                     record_topics: list[str], timeout: float, hardware: str = 'sim', vision: bool = False) -> None:
     """Until every node is up and the recorder has subscribed to every topic."""
-    expected = {('iocs_agent', topics.agent_namespace(i)) for i in range(n)}
+    expected = {('iocs_agent', names.agent_namespace(i)) for i in range(n)}
     if vision:
         expected.add(('iocs_vision', '/'))
     if hardware == 'sim':
@@ -443,8 +380,8 @@ def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child],
             expected.add(('iocs_camera', '/'))
     else:
         expected.add(('iocs_emulated_fleet', '/'))
-        expected |= {('epuck_bridge', topics.agent_namespace(i)) for i in range(n)}
-    pose_topics = [topics.pose_topic(i) for i in range(n)]
+        expected |= {('epuck_bridge', names.agent_namespace(i)) for i in range(n)}
+    pose_topics = [names.pose_topic(i) for i in range(n)]
     deadline = time.monotonic() + timeout
     while True:
         executor.spin_once(timeout_sec=0.05)
@@ -461,25 +398,25 @@ def _wait_for_graph(monitor: MonitorNode, executor: Any, children: list[_Child],
                            f'unrecorded topics {unrecorded[:5]}, no pose publisher on {no_camera[:5]}')
 
 
-def _call_start(monitor: MonitorNode, executor: Any, children: list[_Child]) -> None:
-    client = monitor.create_client(Trigger, topics.START_SERVICE)
+def _call_start(monitor: MonitorNode, executor: Any, children: list[Child]) -> None:
+    client = monitor.create_client(Trigger, names.START_SERVICE)
     deadline = time.monotonic() + 30.0
     while not client.service_is_ready():
         executor.spin_once(timeout_sec=0.05)
         _check_children(children)
         if time.monotonic() > deadline:
-            raise RunError(f'{topics.START_SERVICE} did not appear')
+            raise RunError(f'{names.START_SERVICE} did not appear')
     future = client.call_async(Trigger.Request())
     while not future.done():
         executor.spin_once(timeout_sec=0.05)
         _check_children(children)
         if time.monotonic() > deadline:
-            raise RunError(f'{topics.START_SERVICE} did not answer')
+            raise RunError(f'{names.START_SERVICE} did not answer')
     if not future.result().success:
         raise RunError(f'the simulator refused to start: {future.result().message}')
 
 
-def _watch(monitor: MonitorNode, executor: Any, children: list[_Child], tracker: ConvergenceTracker,
+def _watch(monitor: MonitorNode, executor: Any, children: list[Child], tracker: ConvergenceTracker,
            scenario: Scenario, show: Callable[[str], None], stop_on_convergence: bool) -> str:
     t0 = time.monotonic()
     next_report = t0 + 1.0
@@ -507,15 +444,3 @@ def _progress_line(scenario: Scenario, tracker: ConvergenceTracker, elapsed: flo
     rate = tick / elapsed if elapsed > 0 else 0.0
     return (f'{scenario.name}: tick {tick}  worst error {err:.3f} m '
             f'({float(m_to_px(err, scenario.metres_per_pixel)):.1f} px)  {rate:.0f} ticks/s')
-
-
-def _stop_children(children: list[_Child]) -> None:
-    """SIGINT to the sim and agents, then the recorder (so it records to the end); SIGKILL stragglers."""
-    others = [c for c in children if c.name != 'recorder']
-    recorder = [c for c in children if c.name == 'recorder']
-    for group, grace in ((others, 5.0), (recorder, 10.0)):
-        for child in group:
-            child.interrupt()
-        deadline = time.monotonic() + grace
-        for child in group:
-            child.wait_or_kill(deadline)

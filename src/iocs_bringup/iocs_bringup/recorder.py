@@ -20,11 +20,11 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_bringup.bag import BagError, BagWriter, make_qos
 
-NODE_NAME = 'iocs_recorder'
+NODE_NAME = names.RECORDER_NODE
 _DEPTH = 1000
 
 
@@ -80,7 +80,7 @@ class RecorderNode(Node):
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
             latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
             depth = max(i.qos_profile.depth for i in infos)
-            qos = QoSProfile(
+            profile = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST,
                 depth=_DEPTH,
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
@@ -88,8 +88,8 @@ class RecorderNode(Node):
             )
             self.bag.add_topic(topic, msgtype, [make_qos(reliable, latched, depth)])
             self._topic_subs[topic] = self.create_subscription(
-                message_class(msgtype), topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True,
-                event_callbacks=topics.no_sub_events())
+                message_class(msgtype), topic, lambda data, t=topic: self._on_message(t, data), profile, raw=True,
+                event_callbacks=qos.no_sub_events())
         if len(self._topic_subs) == len(self.wanted):
             self._poll.cancel()
 

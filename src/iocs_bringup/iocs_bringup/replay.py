@@ -25,7 +25,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from iocs_agent import topics as iocs_topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import ns_to_stamp
 from iocs_agent.spin import run_node
 from iocs_bringup.bag import BagError
@@ -90,8 +90,8 @@ class ReplayNode(Node):
             self.publishers_by_topic[topic] = self.create_publisher(
                 message_class(contents.topics[topic]), topic, qos_of(contents.qos.get(topic, TopicQos())))
         self.clock_pub = None
-        if bool(self.get_parameter('clock').value) and iocs_topics.CLOCK_TOPIC not in contents.topics:
-            self.clock_pub = self.create_publisher(Clock, iocs_topics.CLOCK_TOPIC, iocs_topics.CLOCK_QOS)
+        if bool(self.get_parameter('clock').value) and names.CLOCK_TOPIC not in contents.topics:
+            self.clock_pub = self.create_publisher(Clock, names.CLOCK_TOPIC, qos.CLOCK_QOS)
         self.finished = threading.Event()
         self._stop = threading.Event()
         self.played = 0

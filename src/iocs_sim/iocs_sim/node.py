@@ -34,7 +34,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
 from iocs_agent.kinematics import integrate_unicycle, saturate_twist, separate_bodies
 from iocs_agent.scenario import ScenarioError, load_scenario, resolved_yaml
@@ -84,25 +84,25 @@ class SimNode(Node):
         self.received = np.zeros(self.n, dtype=bool)  # lock-step: command of this tick is in
         self.command_time_ns = np.zeros(self.n, dtype=np.int64)  # free: arrival of the last command
 
-        pub_events = topics.no_pub_events()
+        pub_events = qos.no_pub_events()
         self.pose_pubs = [
-            self.create_publisher(PoseStamped, str(self.get_parameter('pose_prefix').value) + topics.pose_topic(i),
-                                  topics.publisher_qos(self.mode),
+            self.create_publisher(PoseStamped, str(self.get_parameter('pose_prefix').value) + names.pose_topic(i),
+                                  qos.publisher_qos(self.mode),
                                   event_callbacks=pub_events)
             for i in range(self.n)
         ]
-        self.goal_pub = self.create_publisher(FormationGoal, topics.GOAL_TOPIC, topics.GOAL_QOS,
+        self.goal_pub = self.create_publisher(FormationGoal, names.GOAL_TOPIC, qos.GOAL_QOS,
                                               event_callbacks=pub_events)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK_TOPIC, topics.CLOCK_QOS, event_callbacks=pub_events)
-        self.scenario_pub = self.create_publisher(String, topics.SCENARIO_TOPIC, topics.GOAL_QOS,
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK_TOPIC, qos.CLOCK_QOS, event_callbacks=pub_events)
+        self.scenario_pub = self.create_publisher(String, names.SCENARIO_TOPIC, qos.GOAL_QOS,
                                                   event_callbacks=pub_events)
         self.scenario_pub.publish(String(data=resolved_yaml(sc)))
         self.cmd_subs = [
-            self.create_subscription(Twist, topics.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
-                                     topics.command_qos(self.mode), event_callbacks=topics.no_sub_events())
+            self.create_subscription(Twist, names.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
+                                     qos.command_qos(self.mode), event_callbacks=qos.no_sub_events())
             for i in range(self.n)
         ]
-        self.create_service(Trigger, topics.START_SERVICE, self._on_start)
+        self.create_service(Trigger, names.START_SERVICE, self._on_start)
         self._start_timer = self.create_timer(0.01, self._try_start)
         self._free_timer = None
         self.get_logger().info(f'{sc.name}: {self.n} agents, {self.mode}, up to {self.total_ticks} ticks')

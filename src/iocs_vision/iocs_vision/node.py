@@ -39,7 +39,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
-from iocs_agent import topics
+from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_pose, ns_to_stamp, pose_to_msg, stamp_to_ns
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
@@ -157,9 +157,9 @@ class VisionNode(Node):
             self.detector = ArucoDetector(self.n)
         else:
             raise ValueError(f"detector must be orb or aruco, got {kind!r}")
-        self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose_topic(i), topics.publisher_qos('free'))
+        self.pose_pubs = [self.create_publisher(PoseStamped, names.pose_topic(i), qos.publisher_qos('free'))
                           for i in range(self.n)]
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.VISION_DIAGNOSTICS, 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.VISION_DIAGNOSTICS, 10)
         self.debug_pub = (self.create_publisher(Image, DEBUG_IMAGE_TOPIC, image_qos('reliable'))
                           if self.get_parameter('debug_image').value else None)
         self.predictions: dict[int, tuple[float, float]] = {}
@@ -302,8 +302,8 @@ class RenderedCameraNode(Node):
         self.pending: dict[int, dict[int, np.ndarray]] = {}
         self.image_pub = self.create_publisher(Image, IMAGE_TOPIC, image_qos('reliable'))
         for i in range(self.n):
-            self.create_subscription(PoseStamped, topics.truth_topic(i), lambda m, i=i: self._on_truth(i, m),
-                                     topics.publisher_qos('free'))
+            self.create_subscription(PoseStamped, names.truth_topic(i), lambda m, i=i: self._on_truth(i, m),
+                                     qos.publisher_qos('free'))
 
     def _on_truth(self, agent: int, msg: PoseStamped) -> None:
         stamp = stamp_to_ns(msg.header.stamp)

@@ -1,10 +1,6 @@
-"""Topic names and QoS profiles shared by every node of the system (the only ROS-facing constants).
+"""QoS profiles of the system's topics, and the event-handler settings of per-tick endpoints.
 
-Per agent i, in namespace ``/agent_<i>``: ``pose`` (geometry_msgs/PoseStamped, world frame, from
-the sim or the camera), ``state`` (iocs_msgs/AgentState, to the neighbours), ``cmd_vel``
-(geometry_msgs/Twist, to the robot). Global: ``/formation_goal`` (iocs_msgs/FormationGoal, latched),
-``/clock`` in lock-step runs, ``/iocs/scenario`` (std_msgs/String, latched: the resolved scenario,
-so that a bag is self-contained), and the sim's ``/sim/start`` service (std_srvs/Trigger).
+Topic names are in :mod:`iocs_agent.names` (no rclpy); this module is for the nodes.
 """
 
 from __future__ import annotations
@@ -12,37 +8,8 @@ from __future__ import annotations
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-GOAL_TOPIC = '/formation_goal'
-SCENARIO_TOPIC = '/iocs/scenario'  # std_msgs/String, latched: the run's resolved scenario YAML
-CLOCK_TOPIC = '/clock'
-START_SERVICE = '/sim/start'
-WORLD_FRAME = 'world'
-TRUTH_PREFIX = '/sim/truth'  # the simulator's true poses when a rendered camera + vision node publish the poses
-VISION_DIAGNOSTICS = '/vision/diagnostics'
-
 # Lock-step needs every message of every tick; history deep enough for a recorder that lags.
 _LOCKSTEP_DEPTH = 200
-
-
-def agent_namespace(agent_id: int) -> str:
-    return f'/agent_{agent_id}'
-
-
-def pose_topic(agent_id: int) -> str:
-    return f'{agent_namespace(agent_id)}/pose'
-
-
-def state_topic(agent_id: int) -> str:
-    return f'{agent_namespace(agent_id)}/state'
-
-
-def truth_topic(agent_id: int) -> str:
-    """The simulator's true pose of an agent (runs through the rendered camera)."""
-    return f'{TRUTH_PREFIX}{pose_topic(agent_id)}'
-
-
-def cmd_topic(agent_id: int) -> str:
-    return f'{agent_namespace(agent_id)}/cmd_vel'
 
 
 def publisher_qos(mode: str) -> QoSProfile:

@@ -4,7 +4,7 @@ import pytest
 from iocs_agent.formation import Formation, Phase, two_predecessor_graph
 from iocs_agent.law import ControlParams
 from iocs_agent.scenario import Arena
-from iocs_bringup.monitor import ConvergenceTracker
+from iocs_bringup.tracker import ConvergenceTracker
 
 DESIRED = np.array([[0.8, 0.9], [0.5, 0.6], [0.8, 0.3], [1.1, 0.6]])
 

@@ -1,0 +1,243 @@
+"""Child processes of a run and their environment: ROS domain, discovery range, signals (no rclpy).
+
+A run's processes meet on one ``ROS_DOMAIN_ID``. :func:`claim_domain` picks one that nobody on this
+machine uses: no Fast DDS participant holds its ports and no other iocs process (run or test) has
+claimed it (an ``flock`` on a file in the temp directory, released when the claim is closed or the
+process dies), so two runs started at the same moment never share a domain.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import errno
+import fcntl
+import os
+import random
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+MAX_DOMAIN_ID = 232  # Fast DDS ports 7400 + 250 d + ... must stay below 65536
+_PORT_BASE, _DOMAIN_GAIN, _UNICAST_OFFSET, _PARTICIPANT_GAIN = 7400, 250, 10, 2
+_PARTICIPANTS_PROBED = 120  # unicast discovery ports of participant ids 0..119 of a domain
+
+
+class DomainError(RuntimeError):
+    """No free ROS domain, or the asked one is in use."""
+
+
+def participant_ports(domain_id: int) -> range:
+    """UDP ports of the discovery (metatraffic unicast) sockets of a domain's participants (RTPS spec)."""
+    first = _PORT_BASE + _DOMAIN_GAIN * domain_id + _UNICAST_OFFSET
+    return range(first, first + _PARTICIPANT_GAIN * _PARTICIPANTS_PROBED, _PARTICIPANT_GAIN)
+
+
+def _port_taken(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind(('0.0.0.0', port))
+        except OSError as exc:
+            return exc.errno == errno.EADDRINUSE
+    return False
+
+
+def domain_has_participants(domain_id: int) -> bool:
+    """Whether a DDS participant on this machine holds one of the domain's discovery ports."""
+    return any(_port_taken(port) for port in participant_ports(domain_id))
+
+
+def _lock_dir() -> Path:
+    path = Path(tempfile.gettempdir()) / f'iocs-domains-{os.getuid()}'
+    path.mkdir(mode=0o700, exist_ok=True)
+    return path
+
+
+class DomainClaim:
+    """A ROS domain held by this process until :meth:`release` (or the process's end).
+
+    Attributes:
+        domain_id: the domain.
+        had_participants: DDS participants already held ports of this domain when it was claimed
+            (only possible for a domain asked for by number).
+    """
+
+    def __init__(self, domain_id: int, fd: int | None, had_participants: bool = False) -> None:
+        self.domain_id = domain_id
+        self.had_participants = had_participants
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> DomainClaim:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.release()
+
+
+def _try_claim(domain_id: int) -> tuple[int | None, int | None]:
+    """``(fd, None)`` when this call took the domain's lock, else ``(None, pid of the holder)``."""
+    fd = os.open(_lock_dir() / f'{domain_id}.lock', os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        try:
+            holder = int(os.pread(fd, 32, 0).decode().strip() or -1)
+        except ValueError:
+            holder = -1
+        os.close(fd)
+        return None, holder
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, str(os.getpid()).encode(), 0)
+    return fd, None
+
+
+def _self_and_ancestors() -> set[int]:
+    """This process's pid and its parents' (from /proc)."""
+    out, pid = set(), os.getpid()
+    while pid > 1 and pid not in out:
+        out.add(pid)
+        try:
+            pid = int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            break
+    return out
+
+
+def claim_domain(domain_id: int | None = None, candidates: Iterable[int] | None = None) -> DomainClaim:
+    """Claim ``domain_id``, or a free domain among ``candidates`` (default 1..232, in random order).
+
+    A domain asked for by number is refused only when another iocs process claimed it (a claim of
+    this process or of one of its parents, e.g. a test that reserved it for a run, is fine); DDS
+    participants already on it are reported in :attr:`DomainClaim.had_participants` (the caller may
+    have started its own nodes there). A domain picked here has neither.
+
+    Raises:
+        DomainError: the asked domain is out of range or claimed by another process, or no
+            candidate is free.
+    """
+    if domain_id is not None:
+        if not 0 <= domain_id <= MAX_DOMAIN_ID:
+            raise DomainError(f'ROS_DOMAIN_ID must be in 0..{MAX_DOMAIN_ID}, got {domain_id}')
+        fd, holder = _try_claim(domain_id)
+        if fd is None and holder not in _self_and_ancestors():
+            raise DomainError(f'ROS_DOMAIN_ID {domain_id} is in use by another iocs run on this machine '
+                              f'(pid {holder}); leave --domain-id out to get a free one')
+        return DomainClaim(domain_id, fd, domain_has_participants(domain_id))
+    pool = list(range(1, MAX_DOMAIN_ID + 1) if candidates is None else candidates)
+    random.Random(os.getpid() ^ time.monotonic_ns()).shuffle(pool)
+    for candidate in pool:
+        fd, _holder = _try_claim(candidate)
+        if fd is None:
+            continue
+        if domain_has_participants(candidate):
+            os.close(fd)
+            continue
+        return DomainClaim(candidate, fd)
+    raise DomainError('no free ROS_DOMAIN_ID: every candidate has DDS participants or is claimed')
+
+
+def ros_environment(domain_id: int, discovery_range: str = 'LOCALHOST',
+                    base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of every ROS process of a run (a copy; ``os.environ`` is not changed)."""
+    env = dict(os.environ if base is None else base)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+@contextlib.contextmanager
+def scoped_environment(values: dict[str, str]) -> Iterator[None]:
+    """Set environment variables for the block only (e.g. while rclpy reads them in ``init``)."""
+    old = {key: os.environ.get(key) for key in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for key, value in old.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM if the parent dies, even by SIGKILL (Linux), and take SIGINT."""
+    try:
+        libc = ctypes.CDLL('libc.so.6', use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+    # A parent started as a background job may ignore SIGINT; its children must not inherit that.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+class Child:
+    """One child process, its log file and how to end it."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], log_path: Path) -> None:
+        self.name = name
+        self.argv = argv
+        self.log_path = log_path
+        self.log = log_path.open('wb')
+        self.proc = subprocess.Popen(argv, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return '\n'.join(self.log_path.read_text(errors='replace').splitlines()[-lines:])
+        except OSError:
+            return ''
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU time [s] used so far (0 once the process has gone)."""
+        try:
+            fields = Path(f'/proc/{self.proc.pid}/stat').read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            return 0.0
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+    def interrupt(self) -> None:
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+
+    def wait_or_kill(self, deadline: float) -> None:
+        try:
+            self.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+
+
+def stop_children(children: list[Child], last: Iterable[str] = (), grace: float = 5.0,
+                  last_grace: float = 10.0) -> None:
+    """SIGINT to every child, those named in ``last`` after the others (e.g. the recorder, so that it
+    records to the end); SIGKILL for any still alive after its grace period [s]."""
+    last = set(last)
+    first_group = [c for c in children if c.name not in last]
+    second_group = [c for c in children if c.name in last]
+    for group, seconds in ((first_group, grace), (second_group, last_grace)):
+        for child in group:
+            child.interrupt()
+        deadline = time.monotonic() + seconds
+        for child in group:
+            child.wait_or_kill(deadline)

@@ -1,0 +1,96 @@
+"""Domain claims: a claimed or occupied domain is never handed out twice."""
+
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from iocs_bringup.processes import (
+    DomainError,
+    claim_domain,
+    domain_has_participants,
+    participant_ports,
+    ros_environment,
+    scoped_environment,
+)
+
+
+def free_domains(count):
+    """Domains free right now (claimed and released: other test sessions may run beside this one)."""
+    claims = [claim_domain() for _ in range(count)]
+    for claim in claims:
+        claim.release()
+    return [c.domain_id for c in claims]
+
+
+def test_a_claimed_domain_is_not_handed_out_again():
+    a, b = free_domains(2)
+    with claim_domain(candidates=[a, b]) as first:
+        with claim_domain(candidates=[a, b]) as second:
+            assert {first.domain_id, second.domain_id} == {a, b}
+            with pytest.raises(DomainError, match='no free'):
+                claim_domain(candidates=[a, b])
+    with claim_domain(candidates=[a]) as again:  # released at the end of the block
+        assert again.domain_id == a
+
+
+def test_a_domain_claimed_by_another_process_is_refused_by_number():
+    (d,) = free_domains(1)
+    code = (f'import sys, time\nfrom iocs_bringup.processes import claim_domain\nc = claim_domain({d})\n'
+            'print("claimed", flush=True)\nsys.stdin.read()')
+    holder = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == 'claimed'
+        with pytest.raises(DomainError, match=f'another iocs run on this machine \\(pid {holder.pid}\\)'):
+            claim_domain(d)
+        with pytest.raises(DomainError, match='no free'):
+            claim_domain(candidates=[d])
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=10)
+    with claim_domain(d) as claim:
+        assert claim.domain_id == d and not claim.had_participants
+
+
+def test_a_domain_with_a_participant_port_taken_is_skipped():
+    (d,) = free_domains(1)
+    port = participant_ports(d)[3]  # as a fourth participant of the domain would hold it
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(('0.0.0.0', port))
+        with pytest.raises(DomainError, match='no free'):
+            claim_domain(candidates=[d])
+        with claim_domain(d) as asked:  # asked for by number: allowed, and reported
+            assert asked.had_participants
+
+
+def test_a_real_participant_is_seen(domain_id):
+    assert not domain_has_participants(domain_id)
+    code = ('import os, sys, rclpy\nrclpy.init()\nn = rclpy.create_node("holder")\nprint("up", flush=True)\n'
+            'sys.stdin.read()\nn.destroy_node()\nrclpy.shutdown()')
+    holder = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                              env=ros_environment(domain_id))
+    try:
+        assert holder.stdout.readline().strip() == 'up'
+        assert domain_has_participants(domain_id)
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=20)
+    assert not domain_has_participants(domain_id)
+
+
+def test_out_of_range_domains_are_refused():
+    for bad in (-1, 233):
+        with pytest.raises(DomainError, match='0..232'):
+            claim_domain(bad)
+
+
+def test_scoped_environment_restores_the_old_values(monkeypatch):
+    monkeypatch.setenv('IOCS_TEST_A', 'before')
+    monkeypatch.delenv('IOCS_TEST_B', raising=False)
+    import os
+    with scoped_environment({'IOCS_TEST_A': 'inside', 'IOCS_TEST_B': 'new'}):
+        assert os.environ['IOCS_TEST_A'] == 'inside' and os.environ['IOCS_TEST_B'] == 'new'
+    assert os.environ['IOCS_TEST_A'] == 'before' and 'IOCS_TEST_B' not in os.environ
+    env = ros_environment(7, 'LOCALHOST')
+    assert env['ROS_DOMAIN_ID'] == '7' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
