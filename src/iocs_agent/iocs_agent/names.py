@@ -3,7 +3,9 @@
 Per agent i, in namespace ``/agent_<i>``: ``pose`` (geometry_msgs/PoseStamped, world frame, from
 the sim, the vision node or the emulated fleet), ``state`` (iocs_msgs/AgentState, to the
 neighbours), ``cmd_vel`` (geometry_msgs/Twist, to the robot), ``odom`` (nav_msgs/Odometry, from
-its bridge). Global: ``/formation_goal`` (iocs_msgs/FormationGoal, latched), ``/clock`` in
+its bridge), ``nearby`` (geometry_msgs/PoseArray in the body frame: the robots within sensing range,
+from the pose source) and ``proximity`` (geometry_msgs/PoseArray in the body frame: obstacle points of
+the robot's IR sensors, from its bridge). Global: ``/formation_goal`` (iocs_msgs/FormationGoal, latched), ``/clock`` in
 lock-step runs, ``/iocs/scenario`` (std_msgs/String, latched: the resolved scenario, so that a bag
 is self-contained), and the referee's ``/sim/start`` service (std_srvs/Trigger).
 
@@ -64,6 +66,21 @@ def cmd_topic(agent_id: int) -> str:
 
 def odom_topic(agent_id: int) -> str:
     return agent_topic(agent_id, 'odom')
+
+
+def nearby_topic(agent_id: int) -> str:
+    """Robots near agent i as its range sensing would see them (geometry_msgs/PoseArray, i's body frame)."""
+    return agent_topic(agent_id, 'nearby')
+
+
+def proximity_topic(agent_id: int) -> str:
+    """Obstacle points seen by the robot's own IR proximity sensors (geometry_msgs/PoseArray, body frame)."""
+    return agent_topic(agent_id, 'proximity')
+
+
+def body_frame(agent_id: int) -> str:
+    """The body frame of agent i (x forward, y left, at the robot centre): ``agent_<i>/base_link``."""
+    return f'agent_{agent_id}/base_link'
 
 
 def truth_topic(agent_id: int) -> str:
