@@ -9,6 +9,7 @@ from rosbags.highlevel import AnyReader
 from iocs_agent.scenario import load_scenario
 from iocs_bringup.orchestrator import run
 from iocs_sim.batch import simulate
+from iocs_sim.world import World
 
 TICKS = 400
 
@@ -32,7 +33,7 @@ def test_distributed_lockstep_equals_batch(scenario_path, tmp_path, domain_id):
     sc = load_scenario(Path(result.run_dir) / 'scenario.yaml')
     recorded = bag_positions(Path(result.bag_path), sc.num_agents, sc.control.dt)
     batch = simulate(sc.control, sc.formation, sc.initial.draw(sc.num_agents), TICKS, sc.run.convergence_box,
-                     record=True)
+                     world=World.of_scenario(sc), record=True)
     ticks = sorted({k for k, _ in recorded})
     assert ticks[0] == 0 and ticks[-1] == TICKS and len(ticks) == TICKS + 1
     worst = 0.0

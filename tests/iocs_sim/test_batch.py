@@ -8,6 +8,7 @@ import pytest
 from iocs_agent.formation import Formation, Phase
 from iocs_agent.scenario import load_scenario
 from iocs_sim.batch import simulate
+from iocs_sim.world import World
 
 
 @pytest.fixture(scope='module')
@@ -72,7 +73,8 @@ def test_colliding_bodies_never_overlap_and_scenario_a_still_converges(scenario_
     sc = scenario_a
     radius = sc.body_radius
     start = sc.initial.draw(4, rounds=20, min_separation=2 * radius)
-    result = simulate(sc.control, sc.formation, start, 600, sc.run.convergence_box, body_radius=radius, record=True)
+    result = simulate(sc.control, sc.formation, start, 600, sc.run.convergence_box,
+                      world=World(sc.control.dt, body_radius=radius), record=True)
     positions = result.poses[..., :2]
     gaps = pair_gaps(positions)
     assert gaps.min() >= 2 * radius - 1e-3

@@ -9,6 +9,7 @@ from conftest import SCENARIOS
 from iocs_agent.scenario import load_scenario
 from iocs_sim.batch import simulate
 from iocs_sim.experiments import lambda_metrics
+from iocs_sim.world import World
 
 
 @pytest.fixture(scope='module')
@@ -32,8 +33,9 @@ def test_per_round_lambda_equals_one_run_per_lambda(circle3):
 def test_leaving_early_does_not_change_the_results(circle3):
     sc = circle3
     init = sc.initial.draw(3, rounds=30, seed=6)
-    early = simulate(sc.control, sc.formation, init, 1200, sc.run.convergence_box, arena=sc.arena)
-    full = simulate(sc.control, sc.formation, init, 1200, sc.run.convergence_box, arena=sc.arena,
+    world = World(sc.control.dt, arena=sc.arena)
+    early = simulate(sc.control, sc.formation, init, 1200, sc.run.convergence_box, world=world)
+    full = simulate(sc.control, sc.formation, init, 1200, sc.run.convergence_box, world=world,
                     stop_when_converged=False)
     assert np.array_equal(early.converged_tick, full.converged_tick)
     assert np.array_equal(early.turning, full.turning)

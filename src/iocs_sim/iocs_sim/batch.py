@@ -2,8 +2,8 @@
 
 No ROS. Each tick does for all rounds and agents what every agent node does for itself: measure its
 neighbours (:func:`iocs_agent.law.relative_measurements`), exchange estimates and psi, call
-:func:`iocs_agent.law.observe` and :func:`iocs_agent.law.step`, and the robots move by
-:func:`iocs_agent.kinematics.integrate_unicycle`. Arrays are ``(rounds, N, ...)``.
+:func:`iocs_agent.law.observe` and :func:`iocs_agent.law.step`, and the robots move in the same
+:class:`iocs_sim.world.World` as the simulator node's. Arrays are ``(rounds, N, ...)``.
 
 Rounds can be grouped in consecutive blocks (``group_size``), e.g. the eight lambdas of one initial
 condition: a block leaves the simulation once all its rounds have converged, and with
@@ -22,7 +22,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from iocs_agent.formation import Formation, in_box
 from iocs_agent.geometry import wrap_angle
-from iocs_agent.kinematics import WheelLimits, integrate_unicycle, saturate_twist, separate_bodies
 from iocs_agent.law import (
     ControllerState,
     ControlParams,
@@ -33,7 +32,7 @@ from iocs_agent.law import (
     relative_measurements,
     step,
 )
-from iocs_agent.scenario import Arena
+from iocs_sim.world import World
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -51,7 +50,7 @@ class BatchResult:
         final_poses: poses at the last simulated tick (rounds, N, 3), headings unwrapped.
         converged_poses: poses at the convergence tick, NaN if never (rounds, N, 3).
         turning: sum of |omega| dt until convergence (or the end) (rounds, N) [rad].
-        excursion: largest distance of any robot outside the arena (rounds,) [m] (0 without arena).
+        excursion: largest distance of any robot centre outside the arena (rounds,) [m] (0 without arena).
         omega_difference: with ``compare_to_first``, sum of |omega - omega_first| dt until
             convergence (rounds, N) [rad]; else None.
         heading_difference: the same for |wrap(theta - theta_first)| dt (rounds, N) [rad s].
@@ -72,13 +71,6 @@ class BatchResult:
     commands: FloatArray | None = None
 
 
-def outside_distance(points: FloatArray, arena: Arena) -> FloatArray:
-    """Distance [m] of points (..., 2) outside ``[0, width] x [0, height]`` (0 inside)."""
-    dx = np.maximum(np.maximum(-points[..., 0], points[..., 0] - arena.width), 0.0)
-    dy = np.maximum(np.maximum(-points[..., 1], points[..., 1] - arena.height), 0.0)
-    return np.hypot(dx, dy)
-
-
 def _take_state(state: ControllerState, keep: IntArray) -> ControllerState:
     return ControllerState(**{f.name: getattr(state, f.name)[keep] for f in dataclasses.fields(state)})
 
@@ -90,12 +82,10 @@ def simulate(
     max_ticks: int,
     convergence_box: float,
     *,
-    robot_limits: WheelLimits | None = None,
-    body_radius: float = 0.0,
+    world: World | None = None,
     update_step: ArrayLike | None = None,
     group_size: int = 1,
     compare_to_first: bool = False,
-    arena: Arena | None = None,
     stop_when_converged: bool = True,
     record: bool = False,
     on_tick: Callable[[int, int], None] | None = None,
@@ -108,13 +98,12 @@ def simulate(
         initial_poses: (rounds, N, 3) or (N, 3) initial poses [m, rad].
         max_ticks: ticks to simulate after the last phase starts.
         convergence_box: half width of the per-axis convergence box [m].
-        robot_limits: wheel saturation applied by the simulated robots, if any.
-        body_radius: > 0 makes the robots discs of this radius [m] that push each other apart
-            (:func:`iocs_agent.kinematics.separate_bodies`), as the simulator node with ``run.sim_collisions``.
+        world: how the robots move (saturation, bodies, walls) and the arena whose excursions are
+            measured; default: point robots without limits or arena (the paper's). Use
+            ``World.of_scenario(scenario)`` for what the simulator node does.
         update_step: per-round lambda (rounds,) [m], overriding ``params.update_step``.
         group_size: rounds leave in consecutive blocks of this size, once all have converged.
         compare_to_first: accumulate the differences to the first round of each block.
-        arena: measure excursions outside it.
         stop_when_converged: let converged blocks leave (else every round runs to the end).
         record: keep every pose and command (every round runs to the end).
         on_tick: called with ``(tick, active rounds)`` after each tick (progress reporting).
@@ -131,6 +120,9 @@ def simulate(
         raise ValueError('initial_poses must be finite')
     if group_size < 1 or rounds % group_size:
         raise ValueError(f'group_size {group_size} must divide the number of rounds {rounds}')
+    world = World(dt=params.dt) if world is None else world
+    if world.dt != params.dt:
+        raise ValueError(f'the world ticks every {world.dt} s, the control law every {params.dt} s')
     lam = None
     if update_step is not None:
         lam = np.broadcast_to(np.asarray(update_step, dtype=float), (rounds,)).copy()
@@ -169,8 +161,7 @@ def simulate(
         estimates = np.take(state.position_estimate, index, axis=1)
         psi = np.take(published_psi(params, state), index, axis=1)
         state, v, omega = step(params, state, z, eta, estimates, psi, mask_b, desired[phase_of_tick[tick]])
-        if robot_limits is not None:
-            v, omega = saturate_twist(v, omega, robot_limits)
+        v, omega = world.saturate(v, omega)  # what the wheels really turn is what counts below
         running = (converged[active] < 0)[:, None]
         turning[active] += np.where(running, np.abs(omega) * dt, 0.0)
         if compare_to_first:
@@ -179,16 +170,13 @@ def simulate(
             theta = poses[..., 2].reshape(-1, group_size, n)
             heading_diff[active] += np.where(
                 running, np.abs(wrap_angle(theta - theta[:, :1])).reshape(-1, n) * dt, 0.0)
-        poses = integrate_unicycle(poses, v, omega, dt)
-        if body_radius > 0:
-            poses[..., :2] = separate_bodies(poses[..., :2], body_radius)
+        poses = world.move(poses, v, omega)
         if record:
             history.append(poses.copy())
             commands.append(np.stack((v, omega), axis=-1))
         done = tick + 1
         ticks[active] = done
-        if arena is not None:
-            excursion[active] = np.maximum(excursion[active], outside_distance(poses[..., :2], arena).max(axis=-1))
+        excursion[active] = np.maximum(excursion[active], world.excursion(poses))
         phase = phase_of_tick[done]
         start = formation.phases[phase].start_tick
         if done > start:

@@ -24,6 +24,7 @@ from iocs_agent.law import ControlParams, Reference, Strategy, controlled_point
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.units import m_to_px
 from iocs_sim.batch import BatchResult, simulate
+from iocs_sim.world import World
 
 FloatArray = NDArray[np.float64]
 Progress = Callable[[int], None]
@@ -101,8 +102,9 @@ def _variant(name: str, description: str, sc: Scenario, params: ControlParams, i
     mpp = sc.metres_per_pixel
     box = sc.run.convergence_box
     desired = sc.formation.desired_at(10**9)
-    at_300 = simulate(params, sc.formation, init, 300, box, robot_limits=limits, stop_when_converged=False)
-    full = simulate(params, sc.formation, init, ticks, box, robot_limits=limits, arena=sc.arena)
+    at_300 = simulate(params, sc.formation, init, 300, box, world=World(sc.control.dt, limits),
+                      stop_when_converged=False)
+    full = simulate(params, sc.formation, init, ticks, box, world=World(sc.control.dt, limits, arena=sc.arena))
     conv = full.converged_tick
     steps, iqr = steps_summary(conv)
     end_poses = np.where(np.isfinite(full.converged_poses), full.converged_poses, full.final_poses)
@@ -189,7 +191,7 @@ def sweep_task(args: tuple[str, int, str, tuple[float, ...], int, int, int]) -> 
     m = len(lam)
     init = np.repeat(sc.initial.draw(n, rounds=rounds, seed=seed + n), m, axis=0)
     res = simulate(sc.control, sc.formation, init, ticks, sc.run.convergence_box, update_step=np.tile(lam, rounds),
-                   group_size=m, compare_to_first=True, arena=sc.arena)
+                   group_size=m, compare_to_first=True, world=World(sc.control.dt, arena=sc.arena))
     return {'n': n, 'reference': reference, **lambda_metrics(res, rounds, m, sc.control.dt, sc.metres_per_pixel)}
 
 

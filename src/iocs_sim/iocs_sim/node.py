@@ -36,10 +36,10 @@ from std_srvs.srv import Trigger
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
-from iocs_agent.kinematics import integrate_unicycle, saturate_twist, separate_bodies
 from iocs_agent.scenario import ScenarioError, load_scenario, resolved_yaml
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
+from iocs_sim.world import World
 
 
 class SimNode(Node):
@@ -70,11 +70,10 @@ class SimNode(Node):
         self.mode = sc.run.mode
         self.dt = sc.control.dt
         self.dt_ns = int(round(self.dt * 1e9))
-        self.body_radius = sc.body_radius if sc.run.sim_collisions else 0.0
+        self.world = World.of_scenario(sc)
         self.poses = sc.initial.draw(self.n, seed=None if seed < 0 else seed,
                                      min_separation=max(float(self.get_parameter('min_separation').value),
-                                                        2.0 * self.body_radius))
-        self.limits = sc.robot if sc.run.sim_saturation else None
+                                                        2.0 * self.world.body_radius))
         self.total_ticks = sc.formation.phases[-1].start_tick + sc.run.max_ticks
         self.tick = 0
         self.started = False
@@ -166,16 +165,7 @@ class SimNode(Node):
         """Move every robot by its command for one tick and publish the new poses."""
         if self.tick >= self.total_ticks:
             return
-        v, omega = self.commands[:, 0], self.commands[:, 1]
-        if self.limits is not None:
-            v, omega = saturate_twist(v, omega, self.limits)
-        self.poses = integrate_unicycle(self.poses, v, omega, self.dt)
-        if self.body_radius > 0:
-            self.poses[:, :2] = separate_bodies(self.poses[:, :2], self.body_radius)
-        arena = self.scenario.arena
-        if arena.enforce_bounds:
-            self.poses[:, 0] = np.clip(self.poses[:, 0], 0.0, arena.width)
-            self.poses[:, 1] = np.clip(self.poses[:, 1], 0.0, arena.height)
+        self.poses = self.world.step(self.poses, self.commands[:, 0], self.commands[:, 1])
         self.tick += 1
         self._publish_tick(stamp_ns)
         if self.tick % 500 == 0:
