@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
 
 from iocs_agent.formation import in_box
 from iocs_agent.node import AgentNode
 from iocs_agent.scenario import ScenarioError
+from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
 
 
@@ -41,10 +41,11 @@ def test_unknown_agent_id_is_a_clear_error(scenario_path, context):
 
 
 def test_sim_and_four_agents_in_one_process_converge(scenario_path, context):
-    sim = SimNode(str(scenario_path), context=context, parameter_overrides=[Parameter('autostart', value=True)])
+    sim = SimNode(str(scenario_path), context=context)
+    referee = RefereeNode(str(scenario_path), autostart=True, context=context)
     agents = [AgentNode(i, str(scenario_path), context=context) for i in range(4)]
     executor = SingleThreadedExecutor(context=context)
-    for node in [sim, *agents]:
+    for node in [sim, referee, *agents]:
         executor.add_node(node)
     desired = sim.scenario.formation.desired_at(0)
     box = sim.scenario.run.convergence_box
@@ -56,7 +57,7 @@ def test_sim_and_four_agents_in_one_process_converge(scenario_path, context):
             if sim.tick > 0 and in_box(sim.poses[:, :2], desired, box):
                 converged_at = sim.tick
     finally:
-        for node in [sim, *agents]:
+        for node in [sim, referee, *agents]:
             node.destroy_node()
     assert converged_at is not None and converged_at <= 300
     assert all(a.core.stepped_tick >= converged_at - 1 for a in agents)

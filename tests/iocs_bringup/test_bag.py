@@ -71,7 +71,7 @@ def test_recorder_killed_with_sigkill_leaves_all_but_the_last_second(tmp_path, d
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from iocs_bringup.orchestrator import ros_environment
+    from iocs_bringup.processes import ros_environment
 
     bag = tmp_path / 'bag'
     env = ros_environment(domain_id)

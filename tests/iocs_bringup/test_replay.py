@@ -13,7 +13,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from iocs_bringup.bag import BagWriter, iocs_typestore, make_qos
-from iocs_bringup.orchestrator import ros_environment
+from iocs_bringup.processes import ros_environment
 
 PERIOD_NS = 20_000_000
 COUNT = 100

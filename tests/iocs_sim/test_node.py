@@ -7,9 +7,9 @@ import pytest
 import rclpy
 from geometry_msgs.msg import Twist
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
+from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
 
 
@@ -27,12 +27,13 @@ def graph(domain_id):
 
 def start(graph, scenario_path, overrides):
     ctx, nodes, executor = graph
-    sim = SimNode(str(scenario_path), context=ctx, parameter_overrides=[Parameter('autostart', value=True)])
+    sim = SimNode(str(scenario_path), context=ctx)
+    referee = RefereeNode(str(scenario_path), autostart=True, context=ctx)
     driver = rclpy.create_node('driver', context=ctx)
     pubs = [driver.create_publisher(Twist, names.cmd_topic(i), qos.command_qos(sim.mode)) for i in range(4)]
-    nodes += [sim, driver]
-    executor.add_node(sim)
-    executor.add_node(driver)
+    nodes += [sim, referee, driver]
+    for node in (sim, referee, driver):
+        executor.add_node(node)
     deadline = time.monotonic() + 30
     while not sim.started:
         executor.spin_once(timeout_sec=0.05)

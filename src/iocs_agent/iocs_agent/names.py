@@ -1,7 +1,7 @@
 """Names of the system's topics, services, frames and nodes, and their parsers (no ROS import).
 
 Per agent i, in namespace ``/agent_<i>``: ``pose`` (geometry_msgs/PoseStamped, world frame, from
-the sim, the vision node or the emulated fleet), ``state`` (iocs_msgs/AgentState, to the
+the sim, the vision node or the emulated robots), ``state`` (iocs_msgs/AgentState, to the
 neighbours), ``cmd_vel`` (geometry_msgs/Twist, to the robot), ``odom`` (nav_msgs/Odometry, from
 its bridge), ``nearby`` (geometry_msgs/PoseArray in the body frame: the robots within sensing range,
 from the pose source) and ``proximity`` (geometry_msgs/PoseArray in the body frame: obstacle points of
@@ -20,7 +20,7 @@ import re
 GOAL_TOPIC = '/formation_goal'
 SCENARIO_TOPIC = '/iocs/scenario'
 CLOCK_TOPIC = '/clock'
-START_SERVICE = '/sim/start'
+START_SERVICE = '/iocs/start'
 WORLD_FRAME = 'world'
 TRUTH_PREFIX = '/sim/truth'  # the simulator's true poses when a rendered camera + vision node publish the poses
 VISION_DIAGNOSTICS = '/vision/diagnostics'
@@ -36,9 +36,9 @@ RECORDER_NODE = 'iocs_recorder'
 MONITOR_NODE = 'iocs_monitor'
 VISION_NODE = 'iocs_vision'
 CAMERA_NODE = 'iocs_camera'
-FLEET_NODE = 'iocs_emulated_fleet'
+EMULATED_ROBOTS_NODE = 'iocs_emulated_robots'
 BRIDGE_NODE = 'epuck_bridge'
-VIEW_NODE = 'iocs_live_view'
+VIEW_NODE = 'iocs_view'
 
 _AGENT_TOPIC = re.compile(r'^/agent_(0|[1-9][0-9]*)/([A-Za-z_][A-Za-z0-9_]*)$')
 

@@ -15,6 +15,7 @@ SCENARIO is a YAML path or the name of a file in config/scenarios (``paper_stati
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import os
 import sys
@@ -23,21 +24,27 @@ from pathlib import Path
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
 from iocs_agent.units import m_to_px
 from iocs_bringup.orchestrator import EXIT_ERROR, RunResult, run
-
-
-def config_dir() -> Path:
-    """``$IOCS_CONFIG_DIR``, else the repository's ``config/`` (this file is src/iocs_bringup/iocs_bringup/)."""
-    env = os.environ.get('IOCS_CONFIG_DIR')
-    return Path(env) if env else Path(__file__).resolve().parents[3] / 'config'
+from iocs_bringup.rig import config_dir
 
 
 def resolve_scenario(name: str) -> Path:
-    """A scenario path, or a name looked up in ``config/scenarios``."""
+    """A scenario path, or a name looked up in ``config/scenarios``.
+
+    Raises:
+        ScenarioError: neither exists; the message lists the known names and the closest ones.
+    """
     path = Path(name)
-    if path.exists() or path.suffix in ('.yaml', '.yml'):
+    if path.exists():
         return path
-    candidate = config_dir() / 'scenarios' / f'{name}.yaml'
-    return candidate if candidate.exists() else path
+    folder = config_dir() / 'scenarios'
+    candidate = folder / f'{name}.yaml'
+    if candidate.exists() and path.suffix not in ('.yaml', '.yml'):
+        return candidate
+    known = sorted(p.stem for p in folder.glob('*.yaml'))
+    close = difflib.get_close_matches(path.stem, known, n=3, cutoff=0.5)
+    hint = f'did you mean {" or ".join(close)}? ' if close else ''
+    raise ScenarioError(f'{name}: no such scenario file or name; {hint}known names: {", ".join(known)} '
+                        f'(in {folder})')
 
 
 def _verdict(result: RunResult) -> str:
@@ -210,11 +217,11 @@ def main(argv: list[str] | None = None) -> int:
         reproduce(args.output, config_dir(), quick=args.quick, workers=args.workers, rounds_c=args.rounds_c,
                   show=lambda line: print(line))
         return 0
-    path = resolve_scenario(args.scenario)
     overrides = list(args.overrides)
     if getattr(args, 'mode', None):
         overrides.append(f'run.mode={args.mode}')
     try:
+        path = resolve_scenario(args.scenario)
         if args.command == 'check':
             print(_describe(load_scenario(path, overrides)))
             return 0

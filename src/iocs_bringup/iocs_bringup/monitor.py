@@ -1,9 +1,15 @@
-"""The orchestrator's monitor: feeds a :class:`~iocs_bringup.tracker.ConvergenceTracker` from the
-pose topics of a running system."""
+"""The orchestrator's monitor: feeds a :class:`~iocs_bringup.tracker.ConvergenceTracker` from a running
+system, and watches what the agents receive.
+
+Convergence is judged on the rig's *truth* topics (the simulator's or emulator's true poses where
+they exist, else the pose source's), never on whatever else appears on the agents' pose topics; the
+agents' own pose topics are watched too, so that a robot the camera lost is named.
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 from geometry_msgs.msg import PoseStamped
@@ -17,20 +23,31 @@ from iocs_msgs.msg import FormationGoal
 
 
 class MonitorNode(Node):
-    """Feeds a :class:`ConvergenceTracker` from every agent's pose topic."""
+    """Feeds a tracker from the truth topics (one per agent) and notes when each agent's input poses arrive."""
 
-    def __init__(self, tracker: ConvergenceTracker, mode: str, **node_kwargs: Any) -> None:
-        super().__init__('iocs_monitor', **node_kwargs)
+    def __init__(self, tracker: ConvergenceTracker, mode: str, truth_topics: Sequence[str] | None = None,
+                 **node_kwargs: Any) -> None:
+        super().__init__(names.MONITOR_NODE, **node_kwargs)
+        n = tracker.formation.num_agents
         self.tracker = tracker
         self.goal_stamp_ns: int | None = None
-        self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last pose
-        self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
-                                 event_callbacks=qos.no_sub_events())
+        self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last input pose
+        self.last_truth_time: float | None = None
+        truth = list(truth_topics) if truth_topics is not None else [names.pose_topic(i) for i in range(n)]
+        if len(truth) != n:
+            raise ValueError(f'{len(truth)} truth topics for {n} agents')
+        events = qos.no_sub_events()
+        self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS, event_callbacks=events)
         pose_qos = qos.subscriber_qos(mode) if mode == 'lockstep' else qos.publisher_qos(mode)
         pose_qos.depth = 1000
-        for i in range(tracker.formation.num_agents):
-            self.create_subscription(PoseStamped, names.pose_topic(i), lambda m, i=i: self._on_pose(i, m), pose_qos,
-                                     event_callbacks=qos.no_sub_events())
+        for i, topic in enumerate(truth):
+            self.create_subscription(PoseStamped, topic, lambda m, i=i: self._on_truth(i, m), pose_qos,
+                                     event_callbacks=events)
+        for i in range(n):
+            if names.pose_topic(i) != truth[i]:
+                self.create_subscription(PoseStamped, names.pose_topic(i), lambda _m, i=i: self._on_input(i),
+                                         qos.subscriber_qos('free'), event_callbacks=events)
+        self._inputs_are_truth = all(names.pose_topic(i) == truth[i] for i in range(n))
 
     def _on_goal(self, msg: FormationGoal) -> None:
         try:
@@ -38,15 +55,23 @@ class MonitorNode(Node):
         except ValueError as exc:
             self.get_logger().error(f'invalid formation goal: {exc}')
             return
-        self.goal_stamp_ns = stamp_to_ns(msg.header.stamp)
+        if self.goal_stamp_ns is None:
+            self.goal_stamp_ns = stamp_to_ns(msg.header.stamp)
 
     def silent_agents(self, now: float, since: float, after: float = 1.0) -> list[int]:
-        """Agents without a pose for ``after`` s at ``now`` (``time.monotonic()``), counting from ``since``."""
+        """Agents whose input pose has not arrived for ``after`` s at ``now`` (``time.monotonic()``),
+        counting from ``since``."""
         return [i for i in range(self.tracker.formation.num_agents)
                 if now - max(self.last_pose_time.get(i, since), since) > after]
 
-    def _on_pose(self, agent: int, msg: PoseStamped) -> None:
+    def _on_input(self, agent: int) -> None:
         self.last_pose_time[agent] = time.monotonic()
+
+    def _on_truth(self, agent: int, msg: PoseStamped) -> None:
+        now = time.monotonic()
+        self.last_truth_time = now
+        if self._inputs_are_truth:
+            self.last_pose_time[agent] = now
         if self.goal_stamp_ns is None:
             return
         tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.tracker.control.dt)

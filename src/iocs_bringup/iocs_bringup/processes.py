@@ -14,6 +14,7 @@ import errno
 import fcntl
 import os
 import random
+import re
 import signal
 import socket
 import subprocess
@@ -22,6 +23,8 @@ import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+_ROS_ERROR = re.compile(r'\[(ERROR|FATAL)\] \[[0-9.]+\] \[[^\]]*\]: (.*)')
+_PYTHON_ERROR = re.compile(r'^([A-Za-z_.]*(Error|Exception)|[a-z-]+): .+')
 MAX_DOMAIN_ID = 232  # Fast DDS ports 7400 + 250 d + ... must stay below 65536
 _PORT_BASE, _DOMAIN_GAIN, _UNICAST_OFFSET, _PARTICIPANT_GAIN = 7400, 250, 10, 2
 _PARTICIPANTS_PROBED = 120  # unicast discovery ports of participant ids 0..119 of a domain
@@ -190,6 +193,8 @@ class Child:
         self.argv = argv
         self.log_path = log_path
         self.log = log_path.open('wb')
+        self._read_offset = 0
+        self._partial = b''
         self.proc = subprocess.Popen(argv, env=env, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True,
                                      preexec_fn=_die_with_parent)
@@ -206,6 +211,30 @@ class Child:
             return '\n'.join(self.log_path.read_text(errors='replace').splitlines()[-lines:])
         except OSError:
             return ''
+
+    def new_error_lines(self, limit: int = 5) -> list[str]:
+        """Error lines written to the log since the last call (ROS ERROR/FATAL, a Python exception's
+        last line, a program's ``prog: message``), at most ``limit``, without timestamps."""
+        try:
+            with self.log_path.open('rb') as f:
+                f.seek(self._read_offset)
+                data = f.read(1 << 20)
+        except OSError:
+            return []
+        self._read_offset += len(data)
+        lines = (self._partial + data).split(b'\n')
+        self._partial = lines.pop()
+        out: list[str] = []
+        for raw in lines:
+            line = raw.decode(errors='replace').rstrip()
+            ros = _ROS_ERROR.search(line)
+            if ros:
+                out.append(f'{ros.group(1)}: {ros.group(2)}')
+            elif _PYTHON_ERROR.match(line) and not line.startswith(('[INFO]', '[WARN]', '[DEBUG]')):
+                out.append(line)
+        if len(out) > limit:
+            out = out[:limit] + [f'... and {len(out) - limit} more error lines in {self.log_path}']
+        return out
 
     def cpu_seconds(self) -> float:
         """User + system CPU time [s] used so far (0 once the process has gone)."""

@@ -1,8 +1,9 @@
 """The simulator node: unicycle robots and an ideal top-view camera, standing in for the hardware.
 
-Publishes every agent's ``/agent_<i>/pose`` (world frame, as the camera would) and the latched
-``/formation_goal``; subscribes to every ``/agent_<i>/cmd_vel``. Starts when ``/sim/start`` is called
-(or at once with ``autostart``), and only once every agent's command publisher has matched.
+Publishes every agent's ``/agent_<i>/pose`` (world frame, as the camera would); subscribes to every
+``/agent_<i>/cmd_vel``. Starts when the referee's ``/formation_goal`` arrives (its stamp is tick 0)
+and once every agent's command publisher has matched. Robots move in :class:`iocs_sim.world.World`
+(the same step as the batch simulator's).
 
 Modes (the scenario's ``run.mode``):
     lockstep: tick k -> k+1 only when the command of tick k of every agent has arrived; stamps and
@@ -12,7 +13,6 @@ Modes (the scenario's ``run.mode``):
 
 Parameters:
     scenario_file (str): the scenario YAML. Required.
-    autostart (bool, default false): start without waiting for ``/sim/start``.
     seed (int, default -1): initial-pose seed; -1 keeps the scenario's ``initial.seed``.
     min_separation (float, m, default 0): initial robots at least this far apart (with
         ``run.sim_collisions`` at least a body diameter).
@@ -31,12 +31,10 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import String
-from std_srvs.srv import Trigger
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import formation_to_msg, ns_to_stamp, pose_to_msg
-from iocs_agent.scenario import ScenarioError, load_scenario, resolved_yaml
+from iocs_agent.conversions import msg_to_formation, ns_to_stamp, pose_to_msg, stamp_to_ns
+from iocs_agent.scenario import ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
 from iocs_sim.world import World
@@ -51,8 +49,6 @@ class SimNode(Node):
             overrides.append(Parameter('scenario_file', value=str(scenario_file)))
         super().__init__('iocs_sim', parameter_overrides=overrides, **{**NODE_DEFAULTS, **node_kwargs})
         self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
-        self.declare_parameter('autostart', False, ParameterDescriptor(
-            description='start without /sim/start once every agent is matched'))
         self.declare_parameter('seed', -1, ParameterDescriptor(
             description='initial-pose seed; -1 keeps the scenario seed'))
         self.declare_parameter('min_separation', 0.0, ParameterDescriptor(
@@ -77,8 +73,7 @@ class SimNode(Node):
         self.total_ticks = sc.formation.phases[-1].start_tick + sc.run.max_ticks
         self.tick = 0
         self.started = False
-        self.start_requested = bool(self.get_parameter('autostart').value)
-        self.t0_ns = 0
+        self.t0_ns: int | None = None  # stamp of tick 0, from the referee's goal
         self.commands = np.zeros((self.n, 2))
         self.received = np.zeros(self.n, dtype=bool)  # lock-step: command of this tick is in
         self.command_time_ns = np.zeros(self.n, dtype=np.int64)  # free: arrival of the last command
@@ -90,46 +85,52 @@ class SimNode(Node):
                                   event_callbacks=pub_events)
             for i in range(self.n)
         ]
-        self.goal_pub = self.create_publisher(FormationGoal, names.GOAL_TOPIC, qos.GOAL_QOS,
-                                              event_callbacks=pub_events)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK_TOPIC, qos.CLOCK_QOS, event_callbacks=pub_events)
-        self.scenario_pub = self.create_publisher(String, names.SCENARIO_TOPIC, qos.GOAL_QOS,
-                                                  event_callbacks=pub_events)
-        self.scenario_pub.publish(String(data=resolved_yaml(sc)))
         self.cmd_subs = [
             self.create_subscription(Twist, names.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
                                      qos.command_qos(self.mode), event_callbacks=qos.no_sub_events())
             for i in range(self.n)
         ]
-        self.create_service(Trigger, names.START_SERVICE, self._on_start)
+        self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
+                                 event_callbacks=qos.no_sub_events())
         self._start_timer = self.create_timer(0.01, self._try_start)
         self._free_timer = None
         self.get_logger().info(f'{sc.name}: {self.n} agents, {self.mode}, up to {self.total_ticks} ticks')
 
     # -- start -------------------------------------------------------------------------------
 
-    def _on_start(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        if self.started:
-            response.success, response.message = False, 'already running'
-        else:
-            self.start_requested = True
-            response.success, response.message = True, 'starting once every agent is matched'
-        return response
+    def _on_goal(self, msg: FormationGoal) -> None:
+        if self.t0_ns is not None:
+            if stamp_to_ns(msg.header.stamp) != self.t0_ns:
+                self.get_logger().error('ignoring a second formation goal with another start stamp',
+                                        throttle_duration_sec=5.0)
+            return
+        try:
+            formation = msg_to_formation(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'ignoring an invalid formation goal: {exc}', throttle_duration_sec=5.0)
+            return
+        if formation.num_agents != self.n:
+            self.get_logger().error(f'ignoring a formation goal of {formation.num_agents} agents (the scenario has '
+                                    f'{self.n})', throttle_duration_sec=5.0)
+            return
+        self.t0_ns = stamp_to_ns(msg.header.stamp)
 
     def _try_start(self) -> None:
-        if self.started or not self.start_requested:
+        if self.started or self.t0_ns is None:
             return
         if any(sub.get_publisher_count() == 0 for sub in self.cmd_subs):
             return
         self._start_timer.cancel()
         self.started = True
-        self.t0_ns = 0 if self.mode == 'lockstep' else self.get_clock().now().nanoseconds
-        self.goal_pub.publish(formation_to_msg(self.scenario.formation, self.dt, self.t0_ns))
         self.get_logger().info('every agent matched: starting')
-        self._publish_tick()
         if self.mode == 'free':
-            self.command_time_ns[:] = self.get_clock().now().nanoseconds
+            now = self.get_clock().now().nanoseconds
+            self._publish_tick(now)
+            self.command_time_ns[:] = now
             self._free_timer = self.create_timer(self.dt, self._free_step)
+        else:
+            self._publish_tick()
 
     # -- stepping ----------------------------------------------------------------------------
 
@@ -177,6 +178,7 @@ class SimNode(Node):
 
     def _publish_tick(self, stamp_ns: int | None = None) -> None:
         if stamp_ns is None:
+            assert self.t0_ns is not None
             stamp_ns = self.t0_ns + self.tick * self.dt_ns
         if self.mode == 'lockstep':
             self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp_ns)))

@@ -1,0 +1,117 @@
+"""The rig of every backend, as data: no ROS graph, no processes."""
+
+from pathlib import Path
+
+import pytest
+from conftest import REPO, SCENARIOS
+
+from epuck_bridge.config import load_hardware
+from iocs_agent.scenario import load_scenario
+from iocs_bringup.rig import BACKENDS, RigError, RigOptions, backend_for, config_dir, rig_for, ros_parameters
+from iocs_vision.config import load_camera_config
+
+RUN = Path('/tmp/iocs-rig-test-run')
+
+
+def scenario_of(backend, name='paper_static', extra=()):
+    return load_scenario(SCENARIOS / f'{name}.yaml', [*extra, *backend.scenario_overrides])
+
+
+def test_sim_rig_has_the_referee_the_sim_the_agents_and_the_recorder():
+    backend = backend_for('sim')
+    rig = rig_for(scenario_of(backend), backend, RigOptions(RUN))
+    assert [p.name for p in rig.processes] == ['recorder', 'referee', 'sim', 'agent_0', 'agent_1', 'agent_2',
+                                               'agent_3']
+    assert {(p.node, p.namespace) for p in rig.processes if p.role == 'agent'} == {
+        ('iocs_agent', f'/agent_{i}') for i in range(4)}
+    assert rig.truth_topics == tuple(f'/agent_{i}/pose' for i in range(4))
+    assert rig.publishers['/agent_2/pose'] == {'/iocs_sim'}
+    assert rig.publishers['/agent_2/cmd_vel'] == {'/agent_2/iocs_agent'}
+    assert rig.publishers['/formation_goal'] == {'/iocs_referee'}
+    assert '/clock' in rig.record_topics and '/agent_3/state' in rig.record_topics
+    assert not rig.camera and rig.participants == 8
+
+
+def test_camera_rig_judges_on_the_truth_and_lets_only_the_vision_node_publish_poses():
+    backend = backend_for('sim', camera=True)
+    assert 'run.mode=free' in backend.scenario_overrides and 'run.sim_collisions=true' in backend.scenario_overrides
+    camera = load_camera_config(REPO / 'config' / 'camera' / 'rendered.yaml')
+    rig = rig_for(scenario_of(backend), backend, RigOptions(RUN, camera=camera))
+    assert rig.backend == 'sim+camera' and rig.camera
+    assert rig.truth_topics == tuple(f'/sim/truth/agent_{i}/pose' for i in range(4))
+    assert rig.publishers['/agent_0/pose'] == {'/iocs_vision'}
+    assert rig.publishers['/sim/truth/agent_0/pose'] == {'/iocs_sim'}
+    assert {'/sim/truth/agent_1/pose', '/vision/diagnostics'} <= set(rig.record_topics)
+    assert '/clock' not in rig.record_topics
+    sim = rig.by_role('pose_source')[0]
+    assert sim.parameters['pose_prefix'] == '/sim/truth'
+    with pytest.raises(RigError, match='camera settings'):
+        rig_for(scenario_of(backend), backend, RigOptions(RUN))
+
+
+def test_emulated_bridges_wait_for_their_robots_device_links():
+    backend = backend_for('emulated')
+    rig = rig_for(scenario_of(backend, 'epuck_static'), backend, RigOptions(RUN))
+    bridges = rig.by_role('bridge')
+    assert [b.namespace for b in bridges] == [f'/agent_{i}' for i in range(4)]
+    for i, bridge in enumerate(bridges):
+        link = RUN.resolve() / 'devices' / f'agent_{i}'
+        assert bridge.parameters['device'] == str(link) == bridge.device
+        assert bridge.start_after == (link,)
+        assert f'/agent_{i}/odom' in rig.record_topics
+    assert rig.publishers['/agent_1/pose'] == {'/iocs_emulated_robots'}
+    order = [p.role for p in rig.processes]
+    assert order.index('pose_source') < order.index('bridge')  # the links exist before a bridge starts
+
+
+def test_epuck_rig_uses_the_hardware_files_devices_and_the_vision_node():
+    backend = backend_for('epuck')
+    sc = scenario_of(backend, 'epuck_static')
+    hw = load_hardware(REPO / 'config' / 'hardware' / 'epuck.yaml', 4)
+    camera = load_camera_config(REPO / 'config' / 'camera' / 'webcam.yaml')
+    rig = rig_for(sc, backend, RigOptions(RUN, camera=camera, hardware=hw))
+    assert [b.device for b in rig.by_role('bridge')] == [r.device for r in sorted(hw.robots, key=lambda r: r.agent)]
+    assert all(b.start_after == () for b in rig.by_role('bridge'))
+    assert rig.by_role('vision') and rig.publishers['/agent_0/pose'] == {'/iocs_vision'}
+    external = rig_for(sc, backend, RigOptions(RUN, hardware=hw))
+    assert not external.by_role('vision') and external.publishers['/agent_0/pose'] == frozenset()
+    with pytest.raises(RigError, match='hardware file'):
+        rig_for(sc, backend, RigOptions(RUN, camera=camera))
+
+
+def test_unknown_or_impossible_backends_are_refused():
+    with pytest.raises(RigError, match='known'):
+        backend_for('turtlebot')
+    with pytest.raises(RigError, match='emulated\\+camera'):
+        backend_for('emulated', camera=True)
+    assert set(BACKENDS) >= {'sim', 'sim+camera', 'emulated', 'epuck'}
+
+
+def test_a_run_beyond_what_localhost_discovery_matches_is_refused():
+    backend = backend_for('sim')
+    n = 29  # + referee + sim + recorder + the orchestrator's monitor = 33
+    desired = ', '.join(f'[{10 * k}, 10]' for k in range(n))
+    sc = scenario_of(backend, extra=(f'agents={n}', f'phases=[{{start_tick: 0, desired: [{desired}]}}]'))
+    with pytest.raises(RigError, match='at most 32'):
+        rig_for(sc, backend, RigOptions(RUN))
+    assert rig_for(sc, backend, RigOptions(RUN, record=False)).participants == 32
+
+
+def test_the_params_file_gives_every_node_its_own_parameters():
+    backend = backend_for('sim')
+    rig = rig_for(scenario_of(backend), backend, RigOptions(RUN, seed=7, view_port=9000))
+    params = ros_parameters(rig, Path('/x/scenario.yaml'), Path('/x/bag'))
+    assert params['/**']['ros__parameters'] == {'scenario_file': '/x/scenario.yaml'}
+    assert params['/agent_2/iocs_agent']['ros__parameters'] == {'agent_id': 2}
+    assert params['/iocs_sim']['ros__parameters'] == {'seed': 7}
+    assert params['/iocs_view']['ros__parameters'] == {'port': 9000}
+    recorder = params['/iocs_recorder']['ros__parameters']
+    assert recorder['bag_path'] == '/x/bag' and '/agent_0/pose=geometry_msgs/msg/PoseStamped' in recorder['topics']
+    assert '/iocs_recorder' not in ros_parameters(rig, Path('/x/scenario.yaml'), None)
+
+
+def test_config_dir_honours_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv('IOCS_CONFIG_DIR', str(tmp_path))
+    assert config_dir() == tmp_path
+    monkeypatch.delenv('IOCS_CONFIG_DIR')
+    assert config_dir() == REPO / 'config'
