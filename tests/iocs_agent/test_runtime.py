@@ -4,24 +4,27 @@ import numpy as np
 import pytest
 
 from iocs_agent.law import ControlParams
-from iocs_agent.runtime import AgentCore, InputError
+from iocs_agent.runtime import AgentCore, InputBounds, InputError
 
 DT_NS = 20_000_000
 PARAMS = ControlParams()
+ARENA = InputBounds.around(1.6, 1.2, 0.5)
 
 
-def core(agent=2, neighbours=(1, 0)):
-    return AgentCore(agent, list(neighbours), PARAMS, [(0, np.array([0.5, 0.6])), (300, np.array([0.1, 0.1]))], 0)
+def core(agent=2, neighbours=(1, 0), lockstep=True, bounds=ARENA):
+    return AgentCore(agent, list(neighbours), PARAMS, [(0, np.array([0.5, 0.6])), (300, np.array([0.1, 0.1]))], 0,
+                     lockstep=lockstep, bounds=bounds)
 
 
 def feed_tick(c, tick, own=True, poses=(1, 0), states=(1, 0)):
     out = None
+    now = tick * DT_NS
     if own:
-        out = c.on_pose(c.agent_id, tick * DT_NS, np.array([0.3, 0.4, 0.1]))
+        out = c.on_pose(c.agent_id, tick * DT_NS, np.array([0.3, 0.4, 0.1]), now_ns=now)
     for j in poses:
-        c.on_pose(j, tick * DT_NS, np.array([0.1 * j, 0.2, 0.0]))
+        c.on_pose(j, tick * DT_NS, np.array([0.1 * j, 0.2, 0.0]), now_ns=now)
     for j in states:
-        c.on_state(j, tick, np.array([0.1 * j, 0.2]), 0.0)
+        c.on_state(j, tick, np.array([0.1 * j, 0.2]), 0.0, now_ns=now)
     return out
 
 
@@ -85,7 +88,7 @@ def test_unknown_agents_and_nan_are_refused():
 
 
 def test_free_running_needs_fresh_neighbour_inputs():
-    c = core()
+    c = core(lockstep=False)
     c.on_pose(2, 10 * DT_NS, np.array([0.3, 0.4, 0.1]))
     command, problem = c.free_running_command(10 * DT_NS, 250_000_000)
     assert command is None and 'pose of agent 1' in problem and 'state of agent 0' in problem
@@ -95,3 +98,53 @@ def test_free_running_needs_fresh_neighbour_inputs():
     c.on_pose(2, 100 * DT_NS, np.array([0.3, 0.4, 0.1]))
     command, problem = c.free_running_command(100 * DT_NS, 250_000_000)
     assert command is None and 'stale' in problem
+
+
+def test_free_running_stale_neighbour_state_stops_the_robot():
+    """A neighbour that stopped (SIGSTOP) keeps its last state on the wire; it must not be used."""
+    c = core(lockstep=False)
+    feed_tick(c, 10)
+    assert c.free_running_command(10 * DT_NS, 250_000_000)[1] == ''
+    later = 30 * DT_NS  # 0.4 s later: fresh poses of everyone, but no new state of agent 1 or 0
+    for j in (2, 1, 0):
+        c.on_pose(j, later, np.array([0.3, 0.4, 0.1]), now_ns=later)
+    command, problem = c.free_running_command(later, 250_000_000)
+    assert command is None and 'state of agent 1' in problem and 'state of agent 0' in problem
+
+
+def test_a_pose_from_the_future_is_refused_and_does_not_silence_the_agent():
+    c = core(lockstep=False)
+    with pytest.raises(InputError, match='in the future'):
+        c.on_pose(2, 1000 * 10**9, np.array([0.3, 0.4, 0.1]), now_ns=0)
+    out = feed_tick(c, 3)  # the real poses that follow are used
+    assert out is not None and out.tick == 3
+    assert c.free_running_command(3 * DT_NS, 250_000_000)[1] == ''
+    with pytest.raises(InputError, match='in the future'):
+        c.on_state(1, 4, np.array([0.1, 0.2]), 0.0, now_ns=3 * DT_NS, stamp_ns=3 * DT_NS + 10**9)
+
+
+def test_lockstep_ticks_come_one_by_one_and_far_future_ticks_are_refused():
+    c = core()
+    with pytest.raises(InputError, match='one by one'):
+        c.on_pose(2, 1 * DT_NS, np.array([0.3, 0.4, 0.1]))  # tick 1 before tick 0
+    feed_tick(c, 0)
+    with pytest.raises(InputError, match='ahead'):
+        c.on_pose(1, 50_000 * DT_NS, np.array([0.1, 0.2, 0.0]))
+    with pytest.raises(InputError, match='ahead'):
+        c.on_state(1, 7, np.array([0.1, 0.2]), 0.0)
+    assert len(c._ticks) <= 2  # nothing of the far future was kept
+    assert c.lockstep_command().tick == 0
+    assert feed_tick(c, 1).tick == 1
+
+
+def test_absurd_positions_are_refused():
+    c = core()
+    with pytest.raises(InputError, match='plausible region'):
+        c.on_pose(2, 0, np.array([1e6, 0.4, 0.1]))
+    with pytest.raises(InputError, match='plausible region'):
+        c.on_state(1, 0, np.array([0.1, -1e3]), 0.0)
+    with pytest.raises(InputError, match='as its own'):
+        c.on_state(2, 0, np.array([0.1, 0.2]), 0.0)
+    assert c.state is None
+    unbounded = core(bounds=InputBounds())
+    assert unbounded.on_pose(2, 0, np.array([1e6, 0.4, 0.1])) is not None

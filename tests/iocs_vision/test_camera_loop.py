@@ -34,7 +34,7 @@ def test_scenario_a_converges_with_the_vision_node_in_the_loop(tmp_path, domain_
 
 
 def test_camera_switch_refuses_what_it_cannot_run(tmp_path, domain_id):
-    with pytest.raises(ValueError, match='not emulated'):
+    with pytest.raises(ValueError, match=r'no backend .emulated\+camera.'):
         run(SCENARIOS / 'paper_static.yaml', output_dir=tmp_path, domain_id=domain_id, camera=True,
             hardware='emulated', progress=lambda _line: None)
     webcam = tmp_path / 'webcam.yaml'

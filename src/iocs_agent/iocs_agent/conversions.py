@@ -37,9 +37,22 @@ def pose_to_msg(pose: FloatArray, stamp_ns: int) -> PoseStamped:
     return msg
 
 
-def msg_to_pose(msg: PoseStamped) -> FloatArray:
-    """(x, y, heading) of a PoseStamped; the heading is in [-pi, pi]."""
+def msg_to_pose(msg: PoseStamped, frame: str | None = WORLD_FRAME) -> FloatArray:
+    """(x, y, heading) of a PoseStamped; the heading is in [-pi, pi].
+
+    Raises:
+        ValueError: the pose is not in ``frame`` (None: any), or its position or quaternion is not
+            finite, or the quaternion is far from unit length (not a rotation).
+    """
+    if frame is not None and msg.header.frame_id != frame:
+        raise ValueError(f'pose in frame {msg.header.frame_id[:40]!r}, expected {frame!r}')
     q = msg.pose.orientation
+    parts = (msg.pose.position.x, msg.pose.position.y, q.x, q.y, q.z, q.w)
+    if not all(np.isfinite(parts)):
+        raise ValueError(f'pose has non-finite parts: {parts}')
+    norm = float(np.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w))
+    if abs(norm - 1.0) > 0.01:
+        raise ValueError(f'pose orientation is not a unit quaternion (norm {norm:.3g})')
     return np.array([msg.pose.position.x, msg.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
 
 

@@ -18,6 +18,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, Twist
 from rcl_interfaces.msg import ParameterDescriptor
@@ -26,12 +27,20 @@ from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
-from iocs_agent.runtime import AgentCore, CommandOut, InputError
+from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
+# Poses farther outside the arena than this many arena sizes are refused as absurd: the paper's faithful
+# eq. 21 sends point robots several metres out, a broken or hostile source sends 1e6 m.
+PLAUSIBLE_MARGIN = 10.0
+
+
+def desired_differs(a: list[tuple[int, Any]], b: list[tuple[int, Any]]) -> bool:
+    """Whether two per-phase desired positions of one agent differ."""
+    return len(a) != len(b) or any(s != t or not np.allclose(p, q) for (s, p), (t, q) in zip(a, b, strict=True))
 
 
 class AgentNode(Node):
@@ -101,13 +110,16 @@ class AgentNode(Node):
             return
         desired = [(p.start_tick, p.desired[self.agent_id]) for p in formation.phases]
         if self.core is None:
+            arena = self.scenario.arena
+            bounds = InputBounds.around(arena.width, arena.height, PLAUSIBLE_MARGIN * max(arena.width, arena.height))
             self.core = AgentCore(self.agent_id, self.neighbours, self.scenario.control, desired,
-                                  stamp_to_ns(msg.header.stamp))
+                                  stamp_to_ns(msg.header.stamp), lockstep=self.mode == 'lockstep', bounds=bounds)
             early, self._early = self._early, []
             for replay in early:
                 replay()
-        else:
-            self.core.desired = desired
+        elif stamp_to_ns(msg.header.stamp) != self.core.goal_stamp_ns or desired_differs(desired, self.core.desired):
+            self.get_logger().error('ignoring a second formation goal that differs from the first',
+                                    throttle_duration_sec=5.0)
 
     def _defer(self, replay: Callable[[], None]) -> None:
         if len(self._early) < _MAX_EARLY_MESSAGES:
@@ -117,17 +129,18 @@ class AgentNode(Node):
         if self.core is None:
             self._defer(lambda: self._on_pose(agent, msg))
             return
+        now = self.get_clock().now().nanoseconds
         try:
-            out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg))
-        except InputError as exc:
-            self.get_logger().error(f'dropped a pose: {exc}', throttle_duration_sec=5.0)
+            out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg), now_ns=now)
+        except (InputError, ValueError) as exc:
+            self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
             return
         if out is not None:
             self.state_pub.publish(state_to_msg(self.agent_id, out))
         if self.mode == 'lockstep':
             self._try_lockstep()
         elif out is not None:
-            command, problem = self.core.free_running_command(self.get_clock().now().nanoseconds, self.stale_after_ns)
+            command, problem = self.core.free_running_command(now, self.stale_after_ns)
             if problem:
                 self._stop(problem)
             else:
@@ -140,7 +153,11 @@ class AgentNode(Node):
             return
         p = msg.position_estimate
         try:
-            self.core.on_state(agent, int(msg.tick), [p.x, p.y], msg.psi)
+            if msg.header.frame_id != names.WORLD_FRAME or msg.agent_id != agent:
+                raise InputError(f'state of agent {msg.agent_id} in frame {msg.header.frame_id[:40]!r} on the topic '
+                                 f'of agent {agent}')
+            self.core.on_state(agent, int(msg.tick), [p.x, p.y], msg.psi, now_ns=self.get_clock().now().nanoseconds,
+                               stamp_ns=stamp_to_ns(msg.header.stamp))
         except InputError as exc:
             self.get_logger().error(f'dropped a state: {exc}', throttle_duration_sec=5.0)
             return

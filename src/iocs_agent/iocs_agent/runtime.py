@@ -32,7 +32,28 @@ def tick_of_stamp(stamp_ns: int, goal_stamp_ns: int, dt: float) -> int:
 
 
 class InputError(ValueError):
-    """A message the agent cannot use (unknown agent, NaN values, a tick out of order)."""
+    """A message the agent cannot use (unknown agent, NaN values, a tick out of order, an absurd value)."""
+
+
+@dataclass(frozen=True)
+class InputBounds:
+    """What an agent accepts as input; anything else is refused with an :class:`InputError`.
+
+    Attributes:
+        region: ``(x_min, y_min, x_max, y_max)`` [m]: poses outside it are refused (None: any finite pose).
+        max_clock_skew: free-running: stamps more than this [s] ahead of the agent's clock are refused.
+        max_tick_lead: lock-step: neighbour messages more than this many ticks ahead of the agent's
+            own newest tick are refused (the simulator cannot be further ahead).
+    """
+
+    region: tuple[float, float, float, float] | None = None
+    max_clock_skew: float = 0.5
+    max_tick_lead: int = 1
+
+    @classmethod
+    def around(cls, width: float, height: float, margin: float, **kw: float) -> InputBounds:
+        """Bounds of an arena ``[0, width] x [0, height]`` [m] grown by ``margin`` [m] on every side."""
+        return cls(region=(-margin, -margin, width + margin, height + margin), **kw)
 
 
 @dataclass(frozen=True)
@@ -76,6 +97,8 @@ class AgentCore:
         params: control law parameters.
         desired: per phase ``(start_tick, desired position of this agent (2,) [m])``.
         goal_stamp_ns: stamp of tick 0 [ns].
+        lockstep: lock-step run (ticks come one after another) or free-running (wall clock).
+        bounds: what inputs are accepted.
     """
 
     def __init__(
@@ -85,18 +108,22 @@ class AgentCore:
         params: ControlParams,
         desired: list[tuple[int, FloatArray]],
         goal_stamp_ns: int,
+        lockstep: bool = True,
+        bounds: InputBounds | None = None,
     ) -> None:
         self.agent_id = agent_id
         self.neighbours = list(neighbours)
         self.params = params
         self.desired = sorted(desired, key=lambda p: p[0])
         self.goal_stamp_ns = goal_stamp_ns
+        self.lockstep = lockstep
+        self.bounds = bounds or InputBounds()
         self.state: ControllerState | None = None
         self.last_tick = -1  # last observed own tick
         self.stepped_tick = -1  # last tick a command was computed for
         self._ticks: dict[int, _Tick] = {}
         self._latest_pose: dict[int, tuple[int, FloatArray]] = {}
-        self._latest_state: dict[int, tuple[int, FloatArray, float]] = {}
+        self._latest_state: dict[int, tuple[int, FloatArray, float, int]] = {}  # tick, p_hat, psi, received [ns]
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -121,38 +148,68 @@ class AgentCore:
         if not np.all(np.isfinite(values)):
             raise InputError(f'{what} is not finite: {values.tolist()}')
 
+    def _check_position(self, xy: FloatArray, what: str) -> None:
+        region = self.bounds.region
+        if region is not None and not (region[0] <= xy[0] <= region[2] and region[1] <= xy[1] <= region[3]):
+            raise InputError(f'{what} ({xy[0]:.3g}, {xy[1]:.3g}) m is outside the plausible region '
+                             f'[{region[0]:.3g}, {region[2]:.3g}] x [{region[1]:.3g}, {region[3]:.3g}] m')
+
+    def _check_tick(self, tick: int, stamp_ns: int | None, now_ns: int | None, what: str) -> None:
+        """Refuse a message that cannot be of this run's present: far ahead of the clock or the ticks."""
+        if self.lockstep:
+            lead = tick - max(self.last_tick, 0)
+            if lead > self.bounds.max_tick_lead:
+                raise InputError(f'{what} is of tick {tick}, {lead} ticks ahead of this agent (tick '
+                                 f'{self.last_tick}): refused')
+        elif stamp_ns is not None and now_ns is not None:
+            ahead = (stamp_ns - now_ns) / 1e9
+            if ahead > self.bounds.max_clock_skew:
+                raise InputError(f'{what} is stamped {ahead:.3g} s in the future: refused')
+
     def latest_pose_stamp(self, agent: int) -> int | None:
         """Stamp [ns] of the newest pose received of ``agent``, if any."""
         latest = self._latest_pose.get(agent)
         return None if latest is None else latest[0]
 
-    def on_pose(self, agent: int, stamp_ns: int, pose: FloatArray) -> StateOut | None:
+    def on_pose(self, agent: int, stamp_ns: int, pose: FloatArray, now_ns: int | None = None) -> StateOut | None:
         """A pose (x, y, heading) of this agent or a neighbour; returns the state to publish, if any.
 
         In lock-step the own pose of tick k is observed at once (odometry, psi), and the resulting
-        state is returned for publishing; neighbour poses are kept for their tick.
+        state is returned for publishing; neighbour poses are kept for their tick. ``now_ns`` is the
+        agent's clock (free-running), against which stamps from the future are refused.
         """
         self._check_agent(agent)
         pose = np.asarray(pose, dtype=float)
         self._check_finite(pose, f'pose of agent {agent}')
+        self._check_position(pose, f'pose of agent {agent}')
         tick = self.tick_of(stamp_ns)
-        self._latest_pose[agent] = (stamp_ns, pose)
+        self._check_tick(tick, stamp_ns, now_ns, f'pose of agent {agent}')
         if agent != self.agent_id:
+            self._latest_pose[agent] = (stamp_ns, pose)
             if tick > self.stepped_tick:
                 self._slot(tick).poses[agent] = pose
             return None
         if tick <= self.last_tick:
             return None  # a repeat (e.g. a late-joining transient-local copy)
+        if self.lockstep and tick != self.last_tick + 1:
+            raise InputError(f'own pose of tick {tick} after tick {self.last_tick}: lock-step ticks come one by one')
+        self._latest_pose[agent] = (stamp_ns, pose)
         slot = self._slot(tick)
         slot.own_pose, slot.stamp_ns = pose, stamp_ns
         return self._observe(tick, stamp_ns, pose)
 
-    def on_state(self, agent: int, tick: int, position_estimate: FloatArray, psi: float) -> None:
-        """A neighbour's published state of ``tick``."""
+    def on_state(self, agent: int, tick: int, position_estimate: FloatArray, psi: float,
+                 now_ns: int | None = None, stamp_ns: int | None = None) -> None:
+        """A neighbour's published state of ``tick``; ``now_ns`` is when it arrived (free-running),
+        ``stamp_ns`` its stamp."""
         self._check_agent(agent)
+        if agent == self.agent_id:
+            raise InputError(f'agent {self.agent_id} got a state published as its own')
         position_estimate = np.asarray(position_estimate, dtype=float)
         self._check_finite(np.append(position_estimate, psi), f'state of agent {agent}')
-        self._latest_state[agent] = (tick, position_estimate, float(psi))
+        self._check_position(position_estimate, f'position estimate of agent {agent}')
+        self._check_tick(tick, stamp_ns, now_ns, f'state of agent {agent}')
+        self._latest_state[agent] = (tick, position_estimate, float(psi), -1 if now_ns is None else now_ns)
         if tick > self.stepped_tick:
             self._slot(tick).states[agent] = (position_estimate, float(psi))
 
@@ -223,7 +280,7 @@ class AgentCore:
             s = self._latest_state.get(j)
             if p is None or now_ns - p[0] > max_age_ns:
                 missing.append(f'pose of agent {j}')
-            if s is None:
+            if s is None or now_ns - s[3] > max_age_ns:
                 missing.append(f'state of agent {j}')
         if missing:
             return None, 'missing or stale: ' + ', '.join(missing)

@@ -188,8 +188,9 @@ class LiveViewNode(Node):
                                          pose_qos)
 
     def _on_pose(self, agent: int, msg: PoseStamped) -> None:
-        pose = msg_to_pose(msg)
-        if not np.all(np.isfinite(pose)):
+        try:
+            pose = msg_to_pose(msg)
+        except ValueError:
             return
         tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.dt)
         with self.lock:

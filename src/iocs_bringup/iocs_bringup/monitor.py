@@ -74,5 +74,14 @@ class MonitorNode(Node):
             self.last_pose_time[agent] = now
         if self.goal_stamp_ns is None:
             return
+        try:
+            pose = msg_to_pose(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
+            return
         tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.tracker.control.dt)
-        self.tracker.on_pose(agent, tick, msg_to_pose(msg))
+        if tick < 0 or tick > self.tracker.last_start + self.tracker.max_ticks + 1:
+            self.get_logger().error(f'agent {agent}: ignoring a pose of tick {tick}, outside the run',
+                                    throttle_duration_sec=5.0)
+            return
+        self.tracker.on_pose(agent, tick, pose)
