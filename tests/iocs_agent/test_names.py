@@ -26,7 +26,8 @@ def test_other_topics_are_not_agent_topics(topic):
 
 
 def test_offline_tools_do_not_import_rclpy():
-    code = ('import sys\nimport iocs_agent.names, iocs_bringup.bagread, iocs_bringup.analysis, iocs_bringup.tracker, '
-            'iocs_sim.batch\nprint(sorted(m for m in sys.modules if m.startswith("rclpy")))')
+    modules = ('iocs_agent.names', 'iocs_bringup.bagread', 'iocs_bringup.analysis', 'iocs_bringup.tracker',
+               'iocs_sim.batch', 'iocs_bringup.rig', 'iocs_bringup.processes')
+    code = f'import sys, {", ".join(modules)}\nprint(sorted(m for m in sys.modules if m.startswith("rclpy")))'
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == '[]'

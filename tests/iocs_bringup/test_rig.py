@@ -102,7 +102,7 @@ def test_the_params_file_gives_every_node_its_own_parameters():
     rig = rig_for(scenario_of(backend), backend, RigOptions(RUN, seed=7, view_port=9000))
     params = ros_parameters(rig, Path('/x/scenario.yaml'), Path('/x/bag'))
     assert params['/**']['ros__parameters'] == {'scenario_file': '/x/scenario.yaml'}
-    assert params['/agent_2/iocs_agent']['ros__parameters'] == {'agent_id': 2}
+    assert params['/agent_2/iocs_agent']['ros__parameters'] == {'agent_id': 2, 'pose_publishers': '/iocs_sim'}
     assert params['/iocs_sim']['ros__parameters'] == {'seed': 7}
     assert params['/iocs_view']['ros__parameters'] == {'port': 9000}
     recorder = params['/iocs_recorder']['ros__parameters']

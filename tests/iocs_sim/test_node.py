@@ -7,6 +7,7 @@ import pytest
 import rclpy
 from geometry_msgs.msg import Twist
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
 from iocs_bringup.referee import RefereeNode
@@ -27,7 +28,7 @@ def graph(domain_id):
 
 def start(graph, scenario_path, overrides):
     ctx, nodes, executor = graph
-    sim = SimNode(str(scenario_path), context=ctx)
+    sim = SimNode(str(scenario_path), context=ctx, parameter_overrides=[Parameter('check_publishers', value=False)])
     referee = RefereeNode(str(scenario_path), autostart=True, context=ctx)
     driver = rclpy.create_node('driver', context=ctx)
     pubs = [driver.create_publisher(Twist, names.cmd_topic(i), qos.command_qos(sim.mode)) for i in range(4)]

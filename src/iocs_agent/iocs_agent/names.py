@@ -43,6 +43,11 @@ VIEW_NODE = 'iocs_view'
 _AGENT_TOPIC = re.compile(r'^/agent_(0|[1-9][0-9]*)/([A-Za-z_][A-Za-z0-9_]*)$')
 
 
+def full_node_name(name: str, namespace: str = '/') -> str:
+    """``/agent_0/iocs_agent`` from ``('iocs_agent', '/agent_0')``; ``/iocs_sim`` from ``('iocs_sim', '/')``."""
+    return f'{namespace.rstrip("/")}/{name}'
+
+
 def agent_namespace(agent_id: int) -> str:
     return f'/agent_{agent_id}'
 

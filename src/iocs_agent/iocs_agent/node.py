@@ -7,6 +7,11 @@ Parameters:
     agent_id (int): this agent; 0 is the leader. Required.
     scenario_file (str): the scenario YAML (gains, graph, control variant, run mode). Required.
     stale_after (float, s, default 0.25): free-running: inputs older than this stop the robot.
+    pose_publishers (str, default ''): comma-separated full names of the nodes allowed to publish the
+        pose topics (the run's pose source, e.g. ``/iocs_sim``); '' accepts any (your own camera).
+    check_publishers (bool, default true): once a second, compare the publishers of every input
+        topic with the expected ones (neighbour j's state: ``/agent_<j>/iocs_agent``; the goal: the
+        referee; poses: ``pose_publishers``); a stranger stops the robot for good and is logged.
 
 Subscribes to ``/agent_<i>/pose`` of itself and of every agent it observes, their ``state``, and
 ``/formation_goal``. Publishes ``state`` and ``cmd_vel`` in its namespace ``/agent_<i>``.
@@ -27,6 +32,7 @@ from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
+from iocs_agent.graph import unexpected_publishers
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
@@ -58,6 +64,10 @@ class AgentNode(Node):
         self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
         self.declare_parameter('stale_after', 0.25, ParameterDescriptor(
             description='free-running: inputs older than this [s] stop the robot'))
+        self.declare_parameter('pose_publishers', '', ParameterDescriptor(
+            description="comma-separated full names of the pose topics' only publishers ('': any)"))
+        self.declare_parameter('check_publishers', True, ParameterDescriptor(
+            description='stop the robot when a node that is not part of the run publishes an input'))
         self.agent_id = int(self.get_parameter('agent_id').value)
         path = str(self.get_parameter('scenario_file').value)
         if not path:
@@ -74,6 +84,8 @@ class AgentNode(Node):
         self._early: list[Callable[[], None]] = []
         self._pending: CommandOut | None = None
         self._stopped = True
+        self.intruder = ''  # why the robot was stopped for good ('' while every publisher is expected)
+        self.expected_publishers = self._expected_publishers(str(self.get_parameter('pose_publishers').value))
 
         pub_events, sub_events = qos.no_pub_events(), qos.no_sub_events()
         self.state_pub = self.create_publisher(AgentState, 'state', qos.publisher_qos(self.mode),
@@ -89,6 +101,8 @@ class AgentNode(Node):
                                      sub_qos, event_callbacks=sub_events)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
+        if bool(self.get_parameter('check_publishers').value):
+            self.create_timer(1.0, self._check_publishers)
         if self.mode == 'lockstep':
             self._retry = self.create_timer(0.01, self._flush_command)
             self._retry.cancel()
@@ -96,6 +110,33 @@ class AgentNode(Node):
             self.create_timer(self.scenario.control.dt, self._watchdog)
         self.get_logger().info(
             f'agent {self.agent_id} ({self.mode}) observes {self.neighbours or "nobody (leader)"}')
+
+    # -- who may publish ---------------------------------------------------------------------
+
+    def _expected_publishers(self, pose_publishers: str) -> dict[str, set[str]]:
+        expected = {names.GOAL_TOPIC: {names.full_node_name(names.REFEREE_NODE)}}
+        for j in self.neighbours:
+            expected[names.state_topic(j)] = {names.full_node_name(names.AGENT_NODE, names.agent_namespace(j))}
+        allowed = {p.strip() for p in pose_publishers.split(',') if p.strip()}
+        if allowed:
+            for j in [self.agent_id, *self.neighbours]:
+                expected[names.pose_topic(j)] = allowed
+        return expected
+
+    def _check_publishers(self) -> None:
+        for topic, allowed in self.expected_publishers.items():
+            strangers = unexpected_publishers(self, topic, allowed)
+            if strangers:
+                if not self.intruder:
+                    self.intruder = f'unexpected publisher {strangers[0]} on {topic}'
+                    self.get_logger().error(f'{self.intruder}: stopping the robot for the rest of the run')
+                self._stop_for_good()
+                return
+
+    def _stop_for_good(self) -> None:
+        self._pending = None
+        self._stopped = True
+        self.cmd_pub.publish(command_to_msg(None))
 
     # -- callbacks ---------------------------------------------------------------------------
 
@@ -126,6 +167,8 @@ class AgentNode(Node):
             self._early.append(replay)
 
     def _on_pose(self, agent: int, msg: PoseStamped) -> None:
+        if self.intruder:
+            return
         if self.core is None:
             self._defer(lambda: self._on_pose(agent, msg))
             return
@@ -148,6 +191,8 @@ class AgentNode(Node):
                 self.cmd_pub.publish(command_to_msg(command))
 
     def _on_state(self, agent: int, msg: AgentState) -> None:
+        if self.intruder:
+            return
         if self.core is None:
             self._defer(lambda: self._on_state(agent, msg))
             return

@@ -23,8 +23,15 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
 
     The node may define ``shutdown()``, called before it is destroyed (e.g. to stop a robot).
     rclpy 7.1.6's EventsExecutor is not used: here it ignored SIGINT, busy-looped and lost the
-    first messages of transient-local topics.
+    first messages of transient-local topics. ``-h``/``--help`` (before any ``--ros-args``) prints the
+    node module's docstring, which lists the parameters.
     """
+    argv = list(sys.argv[1:] if args is None else args)
+    own = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    if '-h' in own or '--help' in own:
+        doc = (sys.modules.get(getattr(factory, '__module__', '')) or sys.modules['__main__']).__doc__ or ''
+        print(f'usage: {prog} [--ros-args -p NAME:=VALUE ... | --params-file FILE]\n\n{doc.strip()}')
+        return 0
     rclpy.init(args=args)
     node: Node | None = None
     try:
@@ -39,8 +46,9 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        # A signal shut the context down while a callback was publishing: a normal exit.
+    except (RCLError, RuntimeError):
+        # A signal shut the context down while a callback was publishing or taking a message
+        # (rclpy raises RuntimeError from take_message then): a normal exit.
         if rclpy.ok():
             raise
     finally:

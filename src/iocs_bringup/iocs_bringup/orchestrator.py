@@ -40,6 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from iocs_agent import names
+from iocs_agent.graph import unexpected_publishers
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
 from iocs_agent.units import m_to_px
 from iocs_bringup.monitor import MonitorNode
@@ -464,12 +465,10 @@ class _Execution:
         for topic, allowed in self.rig.publishers.items():
             if not allowed:
                 continue
-            for info in monitor.get_publishers_info_by_topic(topic):
-                full = f'{info.node_namespace.rstrip("/")}/{info.node_name}'
-                if full not in allowed:
-                    gid = '.'.join(f'{x:02x}' for x in info.endpoint_gid)
-                    raise RunError(f'unexpected publisher {full} (gid {gid}) on {topic}: only '
-                                   f'{", ".join(sorted(allowed))} may publish there; the run was stopped')
+            strangers = unexpected_publishers(monitor, topic, allowed)
+            if strangers:
+                raise RunError(f'unexpected publisher {strangers[0]} on {topic}: only {", ".join(sorted(allowed))} '
+                               'may publish there; the run was stopped')
 
     def _forward_child_errors(self) -> None:
         """Errors in the children's logs reach the console at once, not only logs/."""

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from iocs_agent import names
+from iocs_agent.names import full_node_name
 from iocs_agent.scenario import Scenario
 
 # LOCALHOST discovery of the Fast DDS in the wheels matches at most this many participants.
@@ -69,7 +70,7 @@ class ProcessSpec:
     @property
     def full_name(self) -> str:
         """The node's fully qualified name (``/agent_0/iocs_agent``, ``/iocs_sim``)."""
-        return f'{self.namespace.rstrip("/")}/{self.node}'
+        return full_node_name(self.node, self.namespace)
 
 
 @dataclass(frozen=True)
@@ -283,9 +284,10 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
     if options.view_port is not None:
         b.add(ProcessSpec('view', 'iocs_bringup.live', names.VIEW_NODE, parameters={'port': int(options.view_port)},
                           role='view'), publishes=(names.MARKERS_TOPIC,))
+    pose_sources = ','.join(sorted(b.publishers.get(names.pose_topic(0), ())))
     for i in range(n):
         b.add(ProcessSpec(f'agent_{i}', 'iocs_agent.node', names.AGENT_NODE, names.agent_namespace(i),
-                          parameters={'agent_id': i}, role='agent'),
+                          parameters={'agent_id': i, 'pose_publishers': pose_sources}, role='agent'),
               publishes=(names.state_topic(i), names.cmd_topic(i)))
     b.record.update({names.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', names.SCENARIO_TOPIC: 'std_msgs/msg/String'})
     if scenario.run.mode == 'lockstep':

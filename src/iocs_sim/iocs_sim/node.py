@@ -18,6 +18,9 @@ Parameters:
         ``run.sim_collisions`` at least a body diameter).
     pose_prefix (str, default ''): ``/sim/truth`` publishes the true poses there, for a rendered
         camera, while the vision node publishes ``/agent_<i>/pose``.
+    check_publishers (bool, default true): once a second, check that only agent i
+        (``/agent_<i>/iocs_agent``) publishes ``/agent_<i>/cmd_vel``; a robot with a stranger on its
+        command topic is stopped for the rest of the run, and the stranger logged.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from rosgraph_msgs.msg import Clock
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_formation, ns_to_stamp, pose_to_msg, stamp_to_ns
+from iocs_agent.graph import unexpected_publishers
 from iocs_agent.scenario import ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
@@ -53,6 +57,8 @@ class SimNode(Node):
             description='initial-pose seed; -1 keeps the scenario seed'))
         self.declare_parameter('min_separation', 0.0, ParameterDescriptor(
             description='redraw the initial poses until robots are this far apart [m] (0: paper draw)'))
+        self.declare_parameter('check_publishers', True, ParameterDescriptor(
+            description='stop a robot whose command topic has a publisher that is not its agent'))
         self.declare_parameter('pose_prefix', '', ParameterDescriptor(
             description='prefix of the pose topics (/sim/truth when a rendered camera and the vision node '
                         'publish /agent_<i>/pose)'))
@@ -77,6 +83,7 @@ class SimNode(Node):
         self.commands = np.zeros((self.n, 2))
         self.received = np.zeros(self.n, dtype=bool)  # lock-step: command of this tick is in
         self.command_time_ns = np.zeros(self.n, dtype=np.int64)  # free: arrival of the last command
+        self.blocked = np.zeros(self.n, dtype=bool)  # a stranger published on the robot's command topic
 
         pub_events = qos.no_pub_events()
         self.pose_pubs = [
@@ -94,6 +101,8 @@ class SimNode(Node):
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=qos.no_sub_events())
         self._start_timer = self.create_timer(0.01, self._try_start)
+        if bool(self.get_parameter('check_publishers').value):
+            self.create_timer(1.0, self._check_publishers)
         self._free_timer = None
         self.get_logger().info(f'{sc.name}: {self.n} agents, {self.mode}, up to {self.total_ticks} ticks')
 
@@ -132,6 +141,17 @@ class SimNode(Node):
         else:
             self._publish_tick()
 
+    def _check_publishers(self) -> None:
+        for i in np.flatnonzero(~self.blocked):
+            topic = names.cmd_topic(int(i))
+            strangers = unexpected_publishers(self, topic, {names.full_node_name(names.AGENT_NODE,
+                                                                                 names.agent_namespace(int(i)))})
+            if strangers:
+                self.blocked[i] = True
+                self.commands[i] = 0.0
+                self.get_logger().error(f'unexpected publisher {strangers[0]} on {topic}: robot {i} stopped for the '
+                                        'rest of the run')
+
     # -- stepping ----------------------------------------------------------------------------
 
     def _on_cmd(self, agent: int, msg: Twist) -> None:
@@ -142,6 +162,8 @@ class SimNode(Node):
             command = np.zeros(2)
         if not self.started:
             return
+        if self.blocked[agent]:
+            command = np.zeros(2)
         if self.mode == 'free':
             self.commands[agent] = command
             self.command_time_ns[agent] = self.get_clock().now().nanoseconds
