@@ -99,7 +99,7 @@ def test_real_robot_path_with_the_vision_node_as_pose_source(tmp_path, domain_id
     # The vision node's poses of the robots (ticks are wall time; the test's 50 Hz frame timer shares
     # the GIL with the orchestrator, so some ticks have no frame): where the robots stood at the start.
     complete = np.flatnonzero(np.isfinite(data.poses[..., 0]).all(axis=1))
-    assert len(complete) >= 100
+    assert len(complete) >= 10  # how many depends on the load; that the loop closes does not
     first = data.poses[complete[0]]
     assert np.hypot(*(first[:, :2] - np.array(start)[:, :2]).T).max() < 0.004
     moved = [np.hypot(*(r.pose()[:2] - p[:2])) for r, p in zip(robots, start, strict=True)]

@@ -47,11 +47,13 @@ def test_camera_switch_refuses_what_it_cannot_run(tmp_path, domain_id):
 
 def test_a_robot_out_of_view_is_named_in_the_progress(tmp_path, domain_id):
     # Agent 0 starts outside the rendered camera's view: the vision node never finds it, the agents
-    # that observe it stop (stale input), and the progress says which robot is not seen.
+    # that observe it stop (stale input), the progress says which robot is not seen, and the run ends
+    # as stalled with that reason (not at the wall timeout).
     lines = []
     poses = [[-200, 240, 0.0], [200, 120, 1.0], [320, 360, -2.0], [480, 160, 3.0]]  # px; the view ends at -60
-    result = run(SCENARIOS / 'paper_static.yaml', [f'initial.poses={poses}', 'run.wall_timeout=4'],
+    result = run(SCENARIOS / 'paper_static.yaml', [f'initial.poses={poses}', 'run.wall_timeout=120'],
                  output_dir=tmp_path, domain_id=domain_id, camera=True, progress=lines.append)
     assert processes_mentioning(result.run_dir) == []
-    assert result.reason == 'wall_timeout'
+    assert result.reason.startswith('stalled: agent(s) 0 had no pose for 5 s'), result.reason
+    assert result.exit_code == 1
     assert any('no pose for > 1 s of agent(s) 0:' in line for line in lines), lines

@@ -4,23 +4,48 @@ Fast DDS in the PyPI wheels has no DDS-Security, so anyone on the domain can pub
 and rclpy 7.1.6 tells a subscriber nothing about the publisher of a message. What the graph does
 give is every publisher's node name, namespace and GID per topic: nodes and the orchestrator compare
 those with the publishers the run expects and treat anyone else as a fault.
+
+Discovery delivers a publisher's endpoint before its participant's node names, so for a moment a
+run's own publisher shows as ``_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_``. Such a publisher
+counts as a stranger only when its name is still unknown after a grace period (a plain DDS program
+without ROS node names stays unknown for good).
 """
 
 from __future__ import annotations
 
-from collections.abc import Collection
+import time
+from collections.abc import Callable, Collection
 
 from rclpy.node import Node
 
 from iocs_agent.names import full_node_name
 
+UNKNOWN_NAME_GRACE = 5.0  # s a publisher may stay nameless before it counts as a stranger
+_UNKNOWN = '_NODE_NAME_UNKNOWN_'
 
-def unexpected_publishers(node: Node, topic: str, allowed: Collection[str]) -> list[str]:
-    """Publishers of ``topic`` (``full name (gid ...)``) that are not in ``allowed`` (fully qualified names)."""
-    out = []
-    for info in node.get_publishers_info_by_topic(topic):
-        full = full_node_name(info.node_name, info.node_namespace)
-        if full not in allowed:
+
+class PublisherWatch:
+    """Finds publishers of a topic that are not in the allowed set (fully qualified node names)."""
+
+    def __init__(self, node: Node, grace: float = UNKNOWN_NAME_GRACE,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.node = node
+        self.grace = grace
+        self.clock = clock
+        self._nameless_since: dict[tuple[str, str], float] = {}
+
+    def strangers(self, topic: str, allowed: Collection[str]) -> list[str]:
+        """``full name (gid ...)`` of every publisher of ``topic`` that is not allowed."""
+        now = self.clock()
+        out = []
+        for info in self.node.get_publishers_info_by_topic(topic):
             gid = '.'.join(f'{x:02x}' for x in info.endpoint_gid)
-            out.append(f'{full} (gid {gid})')
-    return out
+            full = full_node_name(info.node_name, info.node_namespace)
+            if info.node_name == _UNKNOWN:
+                first = self._nameless_since.setdefault((topic, gid), now)
+                if now - first < self.grace:
+                    continue
+                full = f'a DDS participant without ROS node names, for {now - first:.0f} s'
+            if full not in allowed:
+                out.append(f'{full} (gid {gid})')
+        return out

@@ -32,7 +32,7 @@ from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
-from iocs_agent.graph import unexpected_publishers
+from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
@@ -101,6 +101,7 @@ class AgentNode(Node):
                                      sub_qos, event_callbacks=sub_events)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
+        self._watch = PublisherWatch(self)
         if bool(self.get_parameter('check_publishers').value):
             self.create_timer(1.0, self._check_publishers)
         if self.mode == 'lockstep':
@@ -125,7 +126,7 @@ class AgentNode(Node):
 
     def _check_publishers(self) -> None:
         for topic, allowed in self.expected_publishers.items():
-            strangers = unexpected_publishers(self, topic, allowed)
+            strangers = self._watch.strangers(topic, allowed)
             if strangers:
                 if not self.intruder:
                     self.intruder = f'unexpected publisher {strangers[0]} on {topic}'

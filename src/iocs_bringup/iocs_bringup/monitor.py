@@ -21,6 +21,8 @@ from iocs_agent.runtime import tick_of_stamp
 from iocs_bringup.tracker import ConvergenceTracker
 from iocs_msgs.msg import FormationGoal
 
+LATE_TICKS = 1000  # poses this many ticks after the last are still taken (free-running skips ticks near the end)
+
 
 class MonitorNode(Node):
     """Feeds a tracker from the truth topics (one per agent) and notes when each agent's input poses arrive."""
@@ -33,6 +35,7 @@ class MonitorNode(Node):
         self.goal_stamp_ns: int | None = None
         self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last input pose
         self.last_truth_time: float | None = None
+        self.first_input_time: float | None = None  # when the pose source was first heard
         truth = list(truth_topics) if truth_topics is not None else [names.pose_topic(i) for i in range(n)]
         if len(truth) != n:
             raise ValueError(f'{len(truth)} truth topics for {n} agents')
@@ -65,13 +68,16 @@ class MonitorNode(Node):
                 if now - max(self.last_pose_time.get(i, since), since) > after]
 
     def _on_input(self, agent: int) -> None:
-        self.last_pose_time[agent] = time.monotonic()
+        now = time.monotonic()
+        self.last_pose_time[agent] = now
+        if self.first_input_time is None:
+            self.first_input_time = now
 
     def _on_truth(self, agent: int, msg: PoseStamped) -> None:
         now = time.monotonic()
         self.last_truth_time = now
         if self._inputs_are_truth:
-            self.last_pose_time[agent] = now
+            self._on_input(agent)
         if self.goal_stamp_ns is None:
             return
         try:
@@ -80,7 +86,7 @@ class MonitorNode(Node):
             self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
             return
         tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.tracker.control.dt)
-        if tick < 0 or tick > self.tracker.last_start + self.tracker.max_ticks + 1:
+        if tick < 0 or tick > self.tracker.last_start + self.tracker.max_ticks + LATE_TICKS:
             self.get_logger().error(f'agent {agent}: ignoring a pose of tick {tick}, outside the run',
                                     throttle_duration_sec=5.0)
             return

@@ -40,7 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from iocs_agent import names
-from iocs_agent.graph import unexpected_publishers
+from iocs_agent.graph import PublisherWatch
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
 from iocs_agent.units import m_to_px
 from iocs_bringup.monitor import MonitorNode
@@ -276,6 +276,7 @@ class _Execution:
         restore_signals = _raise_on_sigterm()
         try:
             monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
+            self._publishers = PublisherWatch(monitor)
             executor = rclpy.executors.SingleThreadedExecutor(context=context)
             executor.add_node(monitor)
             self._start_children(startup_timeout)
@@ -399,6 +400,7 @@ class _Execution:
             executor.spin_once(timeout_sec=0.02)
             tracker = self.tracker
             if tracker.done and (stop_on_convergence or tracker.out_of_ticks):
+                self._check_publishers()  # a stranger's poses must never make a run "converge"
                 self.show(self._progress_line(time.monotonic() - t0, []))
                 return 'converged' if stop_on_convergence and tracker.converged_tick is not None else 'max_ticks'
             self._check_children()
@@ -408,7 +410,7 @@ class _Execution:
                 last_tick, last_tick_time = tick, now
             if now >= next_check:
                 next_check = now + 0.5
-                self._check_publishers(monitor)
+                self._check_publishers()
                 self._forward_child_errors()
                 stalled = self._stall(monitor, now, t0, last_tick, last_tick_time)
                 if stalled:
@@ -423,18 +425,25 @@ class _Execution:
     def _stall(self, monitor: MonitorNode, now: float, t0: float, last_tick: int, last_tick_time: float) -> str:
         """Why nothing moves any more ('' while the run is alive)."""
         limit = self.stall_timeout
-        if now - last_tick_time <= limit:
-            return ''
         if self.scenario.run.mode == 'lockstep':
+            if now - last_tick_time <= limit:
+                return ''
             return (f'no tick for {limit:.0f} s in lock-step (last complete tick {last_tick}): an agent or the '
                     'simulator stopped answering (see logs/)')
-        silent = monitor.silent_agents(now, since=t0, after=limit)
+        source = 'the camera (vision node)' if self.rig.camera else 'the pose source'
+        if monitor.first_input_time is None:
+            if now - t0 <= 3 * limit:  # a process that starts slowly on a loaded machine
+                return ''
+            return f'no pose of any robot for {now - t0:.0f} s since the start: is {source} working?'
+        silent = monitor.silent_agents(now, since=monitor.first_input_time, after=limit)
         if silent and self.rig.camera:
             return (f'agent(s) {", ".join(map(str, silent))} had no pose for {limit:.0f} s: out of the camera\'s view '
                     'or their markers not found (see /vision/diagnostics)')
         if silent:
-            return f'no pose of agent(s) {", ".join(map(str, silent))} for {limit:.0f} s from the pose source'
-        return f'no complete tick for {limit:.0f} s (last {last_tick}): some robot\'s poses stopped arriving'
+            return f'no pose of agent(s) {", ".join(map(str, silent))} for {limit:.0f} s from {source}'
+        if now - last_tick_time > limit:
+            return f'no complete tick for {limit:.0f} s (last {last_tick}): some robot\'s true pose stopped arriving'
+        return ''
 
     def _check_children(self) -> None:
         for spec, child in self.children:
@@ -460,12 +469,12 @@ class _Execution:
         else:
             self.event(f'{spec.name} exited with code {code}; its robot on {spec.device} was stopped (dead man)')
 
-    def _check_publishers(self, monitor: MonitorNode) -> None:
+    def _check_publishers(self) -> None:
         """Only the rig's nodes may publish on the run's topics: anything else ends the run."""
         for topic, allowed in self.rig.publishers.items():
             if not allowed:
                 continue
-            strangers = unexpected_publishers(monitor, topic, allowed)
+            strangers = self._publishers.strangers(topic, allowed)
             if strangers:
                 raise RunError(f'unexpected publisher {strangers[0]} on {topic}: only {", ".join(sorted(allowed))} '
                                'may publish there; the run was stopped')

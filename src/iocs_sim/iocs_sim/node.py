@@ -37,7 +37,7 @@ from rosgraph_msgs.msg import Clock
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_formation, ns_to_stamp, pose_to_msg, stamp_to_ns
-from iocs_agent.graph import unexpected_publishers
+from iocs_agent.graph import PublisherWatch
 from iocs_agent.scenario import ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
@@ -101,6 +101,7 @@ class SimNode(Node):
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=qos.no_sub_events())
         self._start_timer = self.create_timer(0.01, self._try_start)
+        self._watch = PublisherWatch(self)
         if bool(self.get_parameter('check_publishers').value):
             self.create_timer(1.0, self._check_publishers)
         self._free_timer = None
@@ -144,8 +145,8 @@ class SimNode(Node):
     def _check_publishers(self) -> None:
         for i in np.flatnonzero(~self.blocked):
             topic = names.cmd_topic(int(i))
-            strangers = unexpected_publishers(self, topic, {names.full_node_name(names.AGENT_NODE,
-                                                                                 names.agent_namespace(int(i)))})
+            strangers = self._watch.strangers(topic, {names.full_node_name(names.AGENT_NODE,
+                                                                           names.agent_namespace(int(i)))})
             if strangers:
                 self.blocked[i] = True
                 self.commands[i] = 0.0
