@@ -11,7 +11,9 @@ setup(
         ('share/' + package_name, ['package.xml']),
     ],
     package_data={'iocs_bringup': ['web/*.html']},
-    install_requires=['setuptools'],
+    # The PyPI distributions it imports (versions: requirements-py.txt and its lock). The ROS 2
+    # packages (on PyPI as ros-jazzy-*) and ours (not on PyPI) are declared in package.xml only.
+    install_requires=['setuptools', 'numpy', 'PyYAML', 'matplotlib', 'rosbags', 'mcap'],
     zip_safe=True,
     maintainer='iocs maintainers',
     maintainer_email='maintainers@iocs.example.org',

@@ -10,7 +10,9 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
     ],
-    install_requires=['setuptools'],
+    # The PyPI distributions it imports (versions: requirements-py.txt and its lock). The ROS 2
+    # packages (on PyPI as ros-jazzy-*) and ours (not on PyPI) are declared in package.xml only.
+    install_requires=['setuptools', 'numpy', 'matplotlib', 'tqdm'],
     zip_safe=True,
     maintainer='iocs maintainers',
     maintainer_email='maintainers@iocs.example.org',
