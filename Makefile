@@ -19,7 +19,8 @@ setup:
 # the newest versions the inputs allow; UPGRADE=0: keep the locked versions where the inputs allow
 # them (after adding a package). uv is installed on demand into $(LOCK_TOOLS), apart from the venv.
 # Afterwards: `make setup lock-check test`, read the changes, commit the inputs and both locks.
-# `make lock-check`: the venv's pip freeze equals the lock, and the lock was made from the inputs.
+# `make lock-check`: the venv's pip freeze equals the lock, the lock was made from the inputs, and
+# every package.xml and setup.py declares what its package imports (scripts/check_manifests.py).
 LOCK_TOOLS ?= $(VENV)/.lock-tools
 UV_VERSION := 0.13.15
 UPGRADE ?= 1
@@ -32,7 +33,8 @@ lock:
 	@python3 scripts/lock.py compile --uv $(LOCK_TOOLS)/bin/uv $(if $(filter 1,$(UPGRADE)),--upgrade)
 
 lock-check: setup
-	@$(PY) scripts/lock.py stale && $(PY) scripts/lock.py check $(if $(wildcard /opt/ros/jazzy/setup.bash),--no-ros)
+	@$(PY) scripts/lock.py stale && $(PY) scripts/lock.py check $(if $(wildcard /opt/ros/jazzy/setup.bash),--no-ros) \
+	  && $(PY) scripts/check_manifests.py
 
 run: setup
 	@$(ROS_ENV) $(VENV)/bin/iocs run $(SCENARIO) $(RUN_ARGS)

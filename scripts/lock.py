@@ -170,6 +170,8 @@ def _bundled_metadata() -> dict[str, str]:
     """
     owners = {}
     for dist in importlib.metadata.distributions():
+        if not str(getattr(dist, '_path', '')).endswith('.dist-info'):
+            continue  # only what pip installed from a wheel can ship another's metadata
         for f in dist.files or ():
             top = f.parts[0] if f.parts else ''
             if top.endswith('.egg-info'):
