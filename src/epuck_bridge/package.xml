@@ -12,8 +12,6 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
   <exec_depend>iocs_msgs</exec_depend>
   <exec_depend>iocs_agent</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
