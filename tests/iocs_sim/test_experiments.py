@@ -1,4 +1,4 @@
-"""The sweep machinery: per-round lambda, blocks that leave early, and the CMAE definitions."""
+"""The experiments: per-round lambda, blocks that leave early, the CMAE definitions, progress, examples, tables."""
 
 import dataclasses
 
@@ -8,7 +8,18 @@ from conftest import SCENARIOS
 
 from iocs_agent.scenario import load_scenario
 from iocs_sim.batch import simulate
-from iocs_sim.experiments import lambda_metrics
+from iocs_sim.experiments import (
+    CHECK_TICK,
+    CMAE_READINGS,
+    ReproduceConfig,
+    experiment_b,
+    experiment_c,
+    lambda_metrics,
+    progress_steps,
+    steps_summary,
+    sweep_table,
+    variants_a,
+)
 from iocs_sim.world import World
 
 
@@ -72,3 +83,62 @@ def test_turning_is_the_sum_of_omega_until_convergence(circle3):
         assert k > 0
         expected = np.abs(rec.commands[:k, r, :, 1]).sum(axis=0) * sc.control.dt
         assert res.turning[r] == pytest.approx(expected)
+
+
+def tiny_config(**sizes):
+    return ReproduceConfig(SCENARIOS.parent, **{'rounds_a': 1, 'rounds_b': 1, 'rounds_c': 1, 'ticks': 300,
+                                                'ns_c': (3,), 'nid_offsets_px': (5.0, 20.0),
+                                                'c_references': ('faithful',), 'workers': 1, **sizes})
+
+
+def test_progress_steps_are_the_progress_reports_of_each_experiment():
+    cfg = tiny_config()
+    steps = progress_steps(cfg)
+    assert steps == {'A': 5 + 2, 'B': 2, 'C': 1}
+    for label, run in (('B', experiment_b), ('C', experiment_c)):
+        calls = []
+        run(cfg, calls.append)
+        assert calls == list(range(1, steps[label] + 1)), label
+    assert progress_steps(tiny_config(c_references=('faithful', 'clipped'), ns_c=(3, 4)))['C'] == 4
+
+
+def test_variants_of_a_take_their_lengths_from_the_scenario():
+    cfg = tiny_config()
+    sc = cfg.scenario('paper_static')
+    coarse = dataclasses.replace(sc, metres_per_pixel=2 * sc.metres_per_pixel)
+    for scenario in (sc, coarse):
+        variants = {v.name: v for v in variants_a(cfg, scenario)}
+        assert variants['nid_20px'].params.nid_offset == pytest.approx(20 * scenario.metres_per_pixel)
+        assert variants['iocs_saturated'].robot_limits == scenario.robot
+        assert variants['iocs_saturated'].params.wheel_limits == scenario.robot
+    assert [v.name for v in variants_a(cfg, sc) if v.example] == ['iocs', 'no_iocs', 'iocs_clipped']
+
+
+def test_the_example_of_b_is_the_variant_from_its_seeded_start():
+    cfg = tiny_config()
+    b = experiment_b(cfg)
+    ex = b.examples['iocs_clipped']
+    sc = b.scenario
+    init = sc.initial.draw(sc.num_agents, rounds=1, seed=cfg.seed_b)
+    params = dataclasses.replace(sc.control, reference='clipped')
+    again = simulate(params, sc.formation, init, CHECK_TICK, sc.run.convergence_box, record=True)
+    assert np.array_equal(ex.poses, again.poses[:, 0])
+    assert ex.scenario is sc and list(b.variants) == ['iocs', 'iocs_clipped']
+
+
+def test_steps_summary_counts_only_converged_rounds():
+    assert steps_summary(np.array([-1, 100, 200, -1, 300])) == (200.0, (150.0, 250.0))
+    assert steps_summary(np.array([-1, -1])) == (None, None)
+
+
+def test_sweep_table_per_n_and_reference():
+    item = {'n': 3, 'reference': 'faithful', 'converged': [1.0, 0.5], 'left_field': [0.0, 0.5],
+            'excursion_p90_px': [0.0, 3.0], 'steps': [[100, -1], [200, 300], [300, 500]],
+            **{key: [[0.0, 0.1], [0.0, 0.3], [0.0, float('nan')]] for key in CMAE_READINGS}}
+    table = sweep_table([item, {**item, 'n': 4, 'reference': 'clipped'}], 'faithful')
+    assert list(table) == [3]
+    row = table[3]
+    assert row['steps_median'] == [200.0, 400.0]  # the round that never converged (-1) is left out
+    assert row['steps_q1'] == [150.0, 350.0] and row['steps_q3'] == [250.0, 450.0]
+    assert row['cmae_median'] == [0.0, pytest.approx(0.2)] and row['converged'] == [1.0, 0.5]
+    assert list(sweep_table([item], 'clipped')) == []

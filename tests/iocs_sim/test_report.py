@@ -5,24 +5,42 @@ import subprocess
 import sys
 
 import pytest
+from conftest import REPO
+
+from iocs_sim.experiments import ReproduceConfig, progress_steps
+
+FIGURES = ('fig_a_trajectories.png', 'fig_a_success.png', 'fig_nid.png', 'fig_b_dynamic.png', 'fig_c_cmae.png',
+           'fig_c_cmae_aligned.png', 'fig_c_steps.png')
 
 
 @pytest.fixture(scope='module')
-def report(tmp_path_factory):
+def run(tmp_path_factory):
     out = tmp_path_factory.mktemp('reproduce')
     proc = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'reproduce', '--quick', '--output', str(out)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    return out
+    return out, proc
+
+
+@pytest.fixture(scope='module')
+def report(run):
+    return run[0]
 
 
 def test_report_figures_and_json_are_written(report):
-    for name in ('report.md', 'report.json', 'fig_a_trajectories.png', 'fig_a_success.png', 'fig_b_dynamic.png',
-                 'fig_c_cmae.png', 'fig_c_steps.png', 'fig_c_cmae_aligned.png', 'fig_nid.png'):
+    for name in ('report.md', 'report.json', *FIGURES):
         path = report / name
         assert path.is_file() and path.stat().st_size > 1000, name
         if name.endswith('.png'):
             assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    md = (report / 'report.md').read_text()
+    assert [line.split('(')[-1].rstrip(')') for line in md.splitlines() if line.startswith('![')] == list(FIGURES)
+
+
+def test_the_progress_bar_ends_at_its_total(run):
+    total = sum(progress_steps(ReproduceConfig(REPO / 'config').quick()).values()) + 1  # + the figures
+    assert f'{total}/{total} [' in run[1].stderr
+    assert f'{total + 1}/' not in run[1].stderr
 
 
 def test_claims_table_comes_from_the_numbers(report):
