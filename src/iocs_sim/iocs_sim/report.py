@@ -54,6 +54,7 @@ def reproduce(output: str | Path, config_dir: str | Path, quick: bool = False, w
     with tqdm(total=sum(steps.values()) + 1, desc='reproduce', unit='step') as bar:  # + 1: the figures
         done = 0
         for label, experiment in EXPERIMENTS.items():
+            bar.set_postfix_str(label)
             start = time.monotonic()
             results[label] = experiment(cfg, _advance(bar, label, done))
             timings[label] = time.monotonic() - start
