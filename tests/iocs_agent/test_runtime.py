@@ -148,3 +148,31 @@ def test_absurd_positions_are_refused():
     assert c.state is None
     unbounded = core(bounds=InputBounds())
     assert unbounded.on_pose(2, 0, np.array([1e6, 0.4, 0.1])) is not None
+
+
+def test_lockstep_lost_robots_stop_for_the_tick_and_the_run_goes_on():
+    """Through a camera in lock-step: a robot the frame does not show, or that does not see a
+    neighbour, commands a stop for that tick; the next tick is computed as usual."""
+    c = core()
+    assert c.on_lost(2, 0) is None  # not seen before its first pose: nothing to publish
+    c.on_pose(1, 0, np.array([0.1, 0.2, 0.0]))
+    c.on_pose(0, 0, np.array([0.0, 0.2, 0.0]))
+    stop = c.lockstep_command()
+    assert stop.tick == 0 and (stop.linear, stop.angular) == (0.0, 0.0)
+    assert c.state is None
+    feed_tick(c, 1)
+    stepped = c.lockstep_command()
+    assert stepped.tick == 1 and np.any(c.state.intermediate_point != 0)  # the law ran: its virtual point moved
+    # Tick 2: agent 0 is lost; agent 2 sees itself and agent 1 but must not drive.
+    held = c.on_pose(2, 2 * DT_NS, np.array([0.3, 0.4, 0.1]))
+    c.on_pose(1, 2 * DT_NS, np.array([0.1, 0.2, 0.0]))
+    assert c.lockstep_command() is None  # agent 0 not reported yet
+    c.on_lost(0, 2 * DT_NS)
+    assert (c.lockstep_command().linear, c.stepped_tick) == (0.0, 2)
+    # Tick 3: agent 2 itself is lost: it republishes its state of the last observed tick with tick 3.
+    again = c.on_lost(2, 3 * DT_NS)
+    assert again.tick == 3 and np.array_equal(again.position_estimate, held.position_estimate)
+    c.on_pose(1, 3 * DT_NS, np.array([0.1, 0.2, 0.0]))
+    c.on_pose(0, 3 * DT_NS, np.array([0.0, 0.2, 0.0]))
+    assert c.lockstep_command().linear == 0.0
+    assert feed_tick(c, 4).tick == 4 and c.lockstep_command().tick == 4

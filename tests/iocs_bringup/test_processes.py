@@ -94,3 +94,9 @@ def test_scoped_environment_restores_the_old_values(monkeypatch):
     assert os.environ['IOCS_TEST_A'] == 'before' and 'IOCS_TEST_B' not in os.environ
     env = ros_environment(7, 'LOCALHOST')
     assert env['ROS_DOMAIN_ID'] == '7' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+
+
+def test_the_ports_of_every_domain_are_real_ports():
+    for d in (0, 1, 231, 232):
+        ports = participant_ports(d)
+        assert len(ports) >= 60 and ports[-1] <= 65535

@@ -34,7 +34,7 @@ def test_sim_rig_has_the_referee_the_sim_the_agents_and_the_recorder():
 
 def test_camera_rig_judges_on_the_truth_and_lets_only_the_vision_node_publish_poses():
     backend = backend_for('sim', camera=True)
-    assert 'run.mode=free' in backend.scenario_overrides and 'run.sim_collisions=true' in backend.scenario_overrides
+    assert backend.scenario_overrides == ('run.sim_collisions=true',)  # lock-step or free, as the scenario says
     camera = load_camera_config(REPO / 'config' / 'camera' / 'rendered.yaml')
     rig = rig_for(scenario_of(backend), backend, RigOptions(RUN, camera=camera))
     assert rig.backend == 'sim+camera' and rig.camera
@@ -42,7 +42,7 @@ def test_camera_rig_judges_on_the_truth_and_lets_only_the_vision_node_publish_po
     assert rig.publishers['/agent_0/pose'] == {'/iocs_vision'}
     assert rig.publishers['/sim/truth/agent_0/pose'] == {'/iocs_sim'}
     assert {'/sim/truth/agent_1/pose', '/vision/diagnostics'} <= set(rig.record_topics)
-    assert '/clock' not in rig.record_topics
+    assert '/clock' in rig.record_topics  # paper_static is lock-step: so is its camera loop
     sim = rig.by_role('pose_source')[0]
     assert sim.parameters['pose_prefix'] == '/sim/truth'
     with pytest.raises(RigError, match='camera settings'):
@@ -79,12 +79,24 @@ def test_epuck_rig_uses_the_hardware_files_devices_and_the_vision_node():
         rig_for(sc, backend, RigOptions(RUN, camera=camera))
 
 
-def test_unknown_or_impossible_backends_are_refused():
+def test_unknown_backends_are_refused():
     with pytest.raises(RigError, match='known'):
         backend_for('turtlebot')
-    with pytest.raises(RigError, match='emulated\\+camera'):
-        backend_for('emulated', camera=True)
-    assert set(BACKENDS) >= {'sim', 'sim+camera', 'emulated', 'epuck'}
+    assert set(BACKENDS) >= {'sim', 'sim+camera', 'emulated', 'emulated+camera', 'epuck'}
+
+
+def test_emulated_robots_seen_through_the_camera_are_the_whole_hardware_path():
+    backend = backend_for('emulated', camera=True)
+    camera = load_camera_config(REPO / 'config' / 'camera' / 'rendered.yaml')
+    rig = rig_for(scenario_of(backend, 'epuck_static'), backend, RigOptions(RUN, camera=camera, seed=3))
+    assert [p.role for p in rig.processes] == ['recorder', 'referee', 'pose_source', 'camera', 'vision',
+                                               *['bridge'] * 4, *['agent'] * 4]
+    robots = rig.by_role('pose_source')[0]
+    assert robots.parameters['pose_prefix'] == '/sim/truth' and robots.parameters['seed'] == 3
+    assert rig.truth_topics == tuple(f'/sim/truth/agent_{i}/pose' for i in range(4))
+    assert rig.publishers['/sim/truth/agent_2/pose'] == {'/iocs_emulated_robots'}
+    assert rig.publishers['/agent_2/pose'] == {'/iocs_vision'} and rig.camera
+    assert '/agent_2/odom' in rig.record_topics and '/sim/truth/agent_2/pose' in rig.record_topics
 
 
 def test_a_run_beyond_what_localhost_discovery_matches_is_refused():

@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from conftest import SCENARIOS, processes_mentioning
@@ -12,31 +13,80 @@ from iocs_bringup.orchestrator import run
 from iocs_vision.config import CameraConfigError
 
 
-def test_scenario_a_converges_with_the_vision_node_in_the_loop(tmp_path, domain_id):
-    result = run(SCENARIOS / 'paper_static.yaml', output_dir=tmp_path, domain_id=domain_id, camera=True,
-                 progress=lambda _line: None)
-    assert processes_mentioning(result.run_dir) == []
-    assert result.reason == 'converged', result.reason
-    assert result.mode == 'free'
-    logs = Path(result.run_dir) / 'logs'
-    assert '30 px markers' in (logs / 'vision.log').read_text()  # the e-puck's body, from the scenario
-    recorded = yaml.safe_load((Path(result.run_dir) / 'scenario.yaml').read_text())
-    assert recorded['run']['sim_collisions'] is True
-    # The agents were fed by the vision node: measured poses, close to the truth but not equal to it.
+def largest_move(truth):
+    """How far any robot got from where it was first seen [m] (truth (T, N, 3), NaN where missing)."""
+    out = 0.0
+    for i in range(truth.shape[1]):
+        seen = truth[np.isfinite(truth[:, i, 0]), i, :2]
+        if len(seen):
+            out = max(out, float(np.max(np.hypot(*(seen - seen[0]).T))))
+    return out
+
+
+def vision_of(result):
     data = extract_run(read_bag(result.bag_path))
     assert data.truth is not None
-    vision = analyze(data).summary['vision']
+    return data, analyze(data).summary['vision']
+
+
+def test_lockstep_camera_loop_converges_identically_run_after_run(tmp_path, domain_id):
+    """Lock-step through the camera: the simulator waits for the commands of the vision node's poses of
+    tick k, the frames are rendered with noise seeded by the tick: the same run every time, whatever the load."""
+    results = [run(SCENARIOS / 'paper_static.yaml', output_dir=tmp_path / str(k), domain_id=domain_id, camera=True,
+                   progress=lambda _line: None) for k in range(2)]
+    for result in results:
+        assert processes_mentioning(result.run_dir) == []
+        assert result.reason == 'converged', result.reason
+        assert result.mode == 'lockstep' and result.backend == 'sim+camera'
+    first, second = results
+    assert first.converged_tick == second.converged_tick
+    assert first.at_convergence['poses'] == second.at_convergence['poses']  # judged on the true poses
+    logs = Path(first.run_dir) / 'logs'
+    assert '30 px markers' in (logs / 'vision.log').read_text()  # the e-puck's body, from the scenario
+    recorded = yaml.safe_load((Path(first.run_dir) / 'scenario.yaml').read_text())
+    assert recorded['run']['sim_collisions'] is True
+    # The agents were fed by the vision node: measured poses, close to the truth but not equal to it.
+    data, vision = vision_of(first)
     for agent in map(str, range(4)):
         seen = vision[agent]
-        assert seen['found_fraction'] >= 0.8, vision  # measured 0.995; frames skipped under load count here
+        assert seen['found_fraction'] >= 0.95, vision
         assert 0 < seen['position_error_m']['p50'] <= 0.003  # 1.2 px at 2.5 mm/px; measured 1.1-1.5 mm
         assert seen['heading_error_rad']['p50'] <= 0.03  # measured 0.013-0.015
+    ticks = data.num_ticks
+    assert ticks >= first.converged_tick
+
+
+def test_free_running_camera_loop_closes(tmp_path, domain_id):
+    """As hardware does: frames at 50 Hz, newest only. Only the wiring is checked here: how far the
+    formation gets in 3 s of wall time depends on the machine's load."""
+    result = run(SCENARIOS / 'paper_static.yaml', ['run.mode=free', 'run.max_ticks=150'], output_dir=tmp_path,
+                 domain_id=domain_id, camera=True, progress=lambda _line: None)
+    assert processes_mentioning(result.run_dir) == []
+    assert result.reason in ('max_ticks', 'converged'), result.reason
+    data, vision = vision_of(result)
+    for agent in map(str, range(4)):  # how many frames get through depends on the load: some must
+        assert vision[agent]['position_error_m']['n'] >= 10, vision
+        assert vision[agent]['position_error_m']['p50'] <= 0.003, vision
+    assert largest_move(data.truth) > 0.01  # the agents drove the simulated robots on what the camera saw
+
+
+def test_emulated_robots_through_the_camera(tmp_path, domain_id):
+    """The whole hardware path, emulated: emulators' true poses -> rendered camera -> vision node ->
+    agents -> bridges -> ptys -> emulated wheels."""
+    result = run(SCENARIOS / 'epuck_static.yaml', ['run.max_ticks=150'], output_dir=tmp_path, domain_id=domain_id,
+                 hardware='emulated', camera=True, progress=lambda _line: None)
+    assert processes_mentioning(result.run_dir) == []
+    assert result.backend == 'emulated+camera' and result.reason in ('max_ticks', 'converged'), result.reason
+    data, vision = vision_of(result)
+    for agent in map(str, range(4)):
+        assert vision[agent]['position_error_m']['n'] >= 10, vision
+        assert vision[agent]['position_error_m']['p50'] <= 0.004, vision
+    odom = [t for t in data.contents.topics if t.endswith('/odom')]
+    assert len(odom) == 4  # the bridges drove the emulated robots
+    assert largest_move(data.truth) > 0.005
 
 
 def test_camera_switch_refuses_what_it_cannot_run(tmp_path, domain_id):
-    with pytest.raises(ValueError, match=r'no backend .emulated\+camera.'):
-        run(SCENARIOS / 'paper_static.yaml', output_dir=tmp_path, domain_id=domain_id, camera=True,
-            hardware='emulated', progress=lambda _line: None)
     webcam = tmp_path / 'webcam.yaml'
     webcam.write_text(yaml.safe_dump({'source': '0'}))
     with pytest.raises(CameraConfigError, match='source: the rendered camera needs source: topic'):

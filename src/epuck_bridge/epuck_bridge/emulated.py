@@ -7,7 +7,8 @@ publishes each robot's pose, which its emulated wheels produced, as ``/agent_<i>
 
 Parameters: ``scenario_file`` (str), ``devices_dir`` (str: where the links to the ptys are made),
 ``generation`` (``epuck1``/``epuck2``), ``latency`` (s, per reply, default 0.002),
-``drop_probability`` (0).
+``drop_probability`` (0), ``seed`` (int, -1: the scenario's initial-pose seed), ``pose_prefix``
+('' or ``/sim/truth``: publish the true poses there, for a rendered camera and the vision node).
 """
 
 from __future__ import annotations
@@ -46,6 +47,9 @@ class EmulatedRobotsNode(Node):
         self.declare_parameter('generation', 'epuck1', d(description='epuck1 or epuck2'))
         self.declare_parameter('latency', 0.002, d(description='reply latency [s]'))
         self.declare_parameter('drop_probability', 0.0, d(description='chance that a byte from the host is lost'))
+        self.declare_parameter('seed', -1, d(description="initial-pose seed; -1 keeps the scenario's"))
+        self.declare_parameter('pose_prefix', '', d(description='/sim/truth: publish the true poses there (camera '
+                                                                'loop)'))
         path = str(self.get_parameter('scenario_file').value)
         if not path:
             raise ValueError('parameter scenario_file is not set')
@@ -53,7 +57,8 @@ class EmulatedRobotsNode(Node):
         generation = str(self.get_parameter('generation').value)
         geometry = EpuckGeometry(axle_length=sc.robot.axle_length,
                                  max_steps_per_second=1000 if generation == 'epuck1' else 1100)
-        poses = sc.initial.draw(sc.num_agents, min_separation=2.0 * sc.body_radius)
+        seed = int(self.get_parameter('seed').value)
+        poses = sc.initial.draw(sc.num_agents, seed=None if seed < 0 else seed, min_separation=2.0 * sc.body_radius)
         self.robots = [PtyRobot(generation, float(self.get_parameter('latency').value),
                                 float(self.get_parameter('drop_probability').value), tuple(pose), geometry, seed=i)
                        for i, pose in enumerate(poses)]
@@ -67,7 +72,8 @@ class EmulatedRobotsNode(Node):
                 os.symlink(robot.device, partial)
                 os.replace(partial, link)  # appears whole: a bridge waiting for it opens it at once
         pub_qos = qos.publisher_qos('free')
-        self.pose_pubs = [self.create_publisher(PoseStamped, names.pose_topic(i), pub_qos)
+        prefix = str(self.get_parameter('pose_prefix').value)
+        self.pose_pubs = [self.create_publisher(PoseStamped, prefix + names.pose_topic(i), pub_qos)
                           for i in range(sc.num_agents)]
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS)
         self.started = False

@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from iocs_agent.formation import Formation, Phase
 from iocs_agent.geometry import quaternion_to_yaw, yaw_to_quaternion
-from iocs_agent.names import WORLD_FRAME
+from iocs_agent.names import LOST_FRAME, WORLD_FRAME
 from iocs_agent.runtime import CommandOut, StateOut
 from iocs_msgs.msg import AgentState, FormationGoal, FormationPhase
 
@@ -35,6 +35,21 @@ def pose_to_msg(pose: FloatArray, stamp_ns: int) -> PoseStamped:
     msg.pose.orientation.x, msg.pose.orientation.y = qx, qy
     msg.pose.orientation.z, msg.pose.orientation.w = qz, qw
     return msg
+
+
+def lost_pose_msg(stamp_ns: int) -> PoseStamped:
+    """The "not seen in the frame of this stamp" message of a pose topic: frame ``lost``, NaN position."""
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = LOST_FRAME
+    msg.pose.position.x = msg.pose.position.y = float('nan')
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def is_lost(msg: PoseStamped) -> bool:
+    """Whether a pose message says its robot was not seen (see :func:`lost_pose_msg`)."""
+    return msg.header.frame_id == LOST_FRAME
 
 
 def msg_to_pose(msg: PoseStamped, frame: str | None = WORLD_FRAME) -> FloatArray:

@@ -22,6 +22,8 @@ SCENARIO_TOPIC = '/iocs/scenario'
 CLOCK_TOPIC = '/clock'
 START_SERVICE = '/iocs/start'
 WORLD_FRAME = 'world'
+# frame_id of a pose message that says "this robot is not in this frame" (lock-step through a camera)
+LOST_FRAME = 'lost'
 TRUTH_PREFIX = '/sim/truth'  # the simulator's true poses when a rendered camera + vision node publish the poses
 VISION_DIAGNOSTICS = '/vision/diagnostics'
 DIAGNOSTICS = '/diagnostics'

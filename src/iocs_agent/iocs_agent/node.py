@@ -31,7 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
+from iocs_agent.conversions import command_to_msg, is_lost, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
@@ -175,7 +175,12 @@ class AgentNode(Node):
             return
         now = self.get_clock().now().nanoseconds
         try:
-            out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg), now_ns=now)
+            if is_lost(msg):
+                if self.mode != 'lockstep':
+                    return  # free-running: a robot without poses stops by staleness
+                out = self.core.on_lost(agent, stamp_to_ns(msg.header.stamp))
+            else:
+                out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg), now_ns=now)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
             return

@@ -83,8 +83,10 @@ class _Tick:
     """Inputs collected for one tick (lock-step)."""
 
     own_pose: FloatArray | None = None
+    own_lost: bool = False
     stamp_ns: int = 0
     poses: dict[int, FloatArray] = field(default_factory=dict)
+    lost: set[int] = field(default_factory=set)  # neighbours the camera did not see in this tick's frame
     states: dict[int, tuple[FloatArray, float]] = field(default_factory=dict)
 
 
@@ -198,6 +200,29 @@ class AgentCore:
         slot.own_pose, slot.stamp_ns = pose, stamp_ns
         return self._observe(tick, stamp_ns, pose)
 
+    def on_lost(self, agent: int, stamp_ns: int) -> StateOut | None:
+        """Lock-step through a camera: the frame of this stamp does not show ``agent``.
+
+        The tick can still be completed: a robot that is not seen, or that does not see a neighbour,
+        commands a stop for this tick (it never drives blind). For the own robot the state of the
+        last observed tick is returned to publish again with this tick (None before the first pose).
+        """
+        self._check_agent(agent)
+        tick = self.tick_of(stamp_ns)
+        self._check_tick(tick, stamp_ns, None, f'lost report of agent {agent}')
+        if agent != self.agent_id:
+            if tick > self.stepped_tick:
+                self._slot(tick).lost.add(agent)
+            return None
+        if tick <= self.last_tick:
+            return None
+        if tick != self.last_tick + 1:
+            raise InputError(f'own lost report of tick {tick} after tick {self.last_tick}: ticks come one by one')
+        slot = self._slot(tick)
+        slot.own_lost, slot.stamp_ns = True, stamp_ns
+        self.last_tick = tick
+        return None if self.state is None else self._state_out(tick, stamp_ns)
+
     def on_state(self, agent: int, tick: int, position_estimate: FloatArray, psi: float,
                  now_ns: int | None = None, stamp_ns: int | None = None) -> None:
         """A neighbour's published state of ``tick``; ``now_ns`` is when it arrived (free-running),
@@ -222,7 +247,11 @@ class AgentCore:
         else:
             self.state = observe(self.params, self.state, pose)
         self.last_tick = tick
+        return self._state_out(tick, stamp_ns)
+
+    def _state_out(self, tick: int, stamp_ns: int) -> StateOut:
         s = self.state
+        assert s is not None
         return StateOut(
             tick=tick,
             stamp_ns=stamp_ns,
@@ -240,9 +269,16 @@ class AgentCore:
         if tick < 0 or tick <= self.stepped_tick:
             return None
         slot = self._ticks.get(tick)
-        if slot is None or slot.own_pose is None:
+        if slot is None or (slot.own_pose is None and not slot.own_lost):
             return None
-        if any(j not in slot.poses or j not in slot.states for j in self.neighbours):
+        if any(j not in slot.poses and j not in slot.lost for j in self.neighbours):
+            return None
+        if slot.own_lost or slot.lost:
+            self.stepped_tick = tick
+            for old in [k for k in self._ticks if k <= tick]:
+                del self._ticks[old]
+            return CommandOut(tick=tick, stamp_ns=slot.stamp_ns, linear=0.0, angular=0.0)
+        if any(j not in slot.states for j in self.neighbours):
             return None
         poses = np.array([slot.poses[j] for j in self.neighbours]).reshape(-1, 3)
         estimates = np.array([slot.states[j][0] for j in self.neighbours]).reshape(-1, 2)

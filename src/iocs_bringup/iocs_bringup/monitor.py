@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import msg_to_formation, msg_to_pose, stamp_to_ns
+from iocs_agent.conversions import is_lost, msg_to_formation, msg_to_pose, stamp_to_ns
 from iocs_agent.runtime import tick_of_stamp
 from iocs_bringup.tracker import ConvergenceTracker
 from iocs_msgs.msg import FormationGoal
@@ -48,7 +48,8 @@ class MonitorNode(Node):
                                      event_callbacks=events)
         for i in range(n):
             if names.pose_topic(i) != truth[i]:
-                self.create_subscription(PoseStamped, names.pose_topic(i), lambda _m, i=i: self._on_input(i),
+                self.create_subscription(PoseStamped, names.pose_topic(i),
+                                         lambda m, i=i: None if is_lost(m) else self._on_input(i),
                                          qos.subscriber_qos('free'), event_callbacks=events)
         self._inputs_are_truth = all(names.pose_topic(i) == truth[i] for i in range(n))
 

@@ -41,13 +41,14 @@ from std_srvs.srv import Trigger
 
 from iocs_agent import names
 from iocs_agent.graph import PublisherWatch
+from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
 from iocs_agent.units import m_to_px
 from iocs_bringup.monitor import MonitorNode
 from iocs_bringup.processes import Child, DomainError, claim_domain, ros_environment, scoped_environment, stop_children
 from iocs_bringup.rig import Backend, ProcessSpec, Rig, RigError, RigOptions, backend_for, config_dir, ros_parameters
 from iocs_bringup.rig import rig_for as build_rig
-from iocs_bringup.tracker import ConvergenceTracker
+from iocs_bringup.tracker import REORDER_WINDOW, ConvergenceTracker
 
 EXIT_CONVERGED = 0
 EXIT_NOT_CONVERGED = 1
@@ -200,7 +201,7 @@ def _camera_settings(backend: Backend, camera_file: str | Path | None) -> Any:
 
     path = Path(camera_file) if camera_file else config_dir() / 'camera' / backend.camera_file
     settings = load_camera_config(path)
-    if backend.name == 'sim+camera' and settings.source != 'topic':
+    if backend.name.endswith('+camera') and settings.source != 'topic':
         raise CameraConfigError(f'{path}: source: the rendered camera needs source: topic, got {settings.source!r}')
     return settings
 
@@ -403,6 +404,8 @@ class _Execution:
                 self._check_publishers()  # a stranger's poses must never make a run "converge"
                 self.show(self._progress_line(time.monotonic() - t0, []))
                 return 'converged' if stop_on_convergence and tracker.converged_tick is not None else 'max_ticks'
+            if self._past_the_end(monitor):
+                return 'max_ticks'
             self._check_children()
             now = time.monotonic()
             tick = tracker.last.tick if tracker.last else -1
@@ -422,23 +425,32 @@ class _Execution:
                 self.show(self._progress_line(now - t0, monitor.silent_agents(now, since=t0)))
                 next_report = now + 1.0
 
+    def _past_the_end(self, monitor: MonitorNode) -> bool:
+        """Free-running: the wall clock is past the last tick (and the late poses' window): even when the
+        poses of the last ticks were lost on the way, the run is over."""
+        if self.scenario.run.mode == 'lockstep' or monitor.goal_stamp_ns is None:
+            return False
+        tick = tick_of_stamp(monitor.get_clock().now().nanoseconds, monitor.goal_stamp_ns, self.scenario.control.dt)
+        return tick > self.tracker.last_start + self.tracker.max_ticks + REORDER_WINDOW
+
     def _stall(self, monitor: MonitorNode, now: float, t0: float, last_tick: int, last_tick_time: float) -> str:
         """Why nothing moves any more ('' while the run is alive)."""
         limit = self.stall_timeout
+        source = 'the camera (vision node)' if self.rig.camera else 'the pose source'
+        heard = monitor.first_input_time
+        silent = [] if heard is None else monitor.silent_agents(now, since=heard, after=limit)
+        if silent and self.rig.camera:  # in lock-step too: lost robots stop, the ticks go on
+            return (f'agent(s) {", ".join(map(str, silent))} had no pose for {limit:.0f} s: out of the camera\'s view '
+                    'or their markers not found (see /vision/diagnostics)')
         if self.scenario.run.mode == 'lockstep':
             if now - last_tick_time <= limit:
                 return ''
             return (f'no tick for {limit:.0f} s in lock-step (last complete tick {last_tick}): an agent or the '
                     'simulator stopped answering (see logs/)')
-        source = 'the camera (vision node)' if self.rig.camera else 'the pose source'
-        if monitor.first_input_time is None:
+        if heard is None:
             if now - t0 <= 3 * limit:  # a process that starts slowly on a loaded machine
                 return ''
             return f'no pose of any robot for {now - t0:.0f} s since the start: is {source} working?'
-        silent = monitor.silent_agents(now, since=monitor.first_input_time, after=limit)
-        if silent and self.rig.camera:
-            return (f'agent(s) {", ".join(map(str, silent))} had no pose for {limit:.0f} s: out of the camera\'s view '
-                    'or their markers not found (see /vision/diagnostics)')
         if silent:
             return f'no pose of agent(s) {", ".join(map(str, silent))} for {limit:.0f} s from {source}'
         if now - last_tick_time > limit:

@@ -2,12 +2,14 @@
 
 A *backend* says what stands in for the camera and the robots (see :data:`BACKENDS`):
 
-===============  ==========================================================================
-``sim``          the kinematic simulator publishes ideal poses (the paper's setting)
-``sim+camera``   the simulator's true poses -> rendered camera -> vision node -> agents
-``emulated``     e-puck emulators on ptys (their own camera) + one bridge per robot
-``epuck``        real e-pucks (hardware file) + the vision node on a real camera
-===============  ==========================================================================
+==================  =======================================================================
+``sim``             the kinematic simulator publishes ideal poses (the paper's setting)
+``sim+camera``      the simulator's true poses -> rendered camera -> vision node -> agents
+``emulated``        e-puck emulators on ptys (their own ideal camera) + one bridge per robot
+``emulated+camera`` the emulators' true poses -> rendered camera -> vision node -> agents ->
+                    bridges -> ptys: the whole hardware path, emulated
+``epuck``           real e-pucks (hardware file) + the vision node on a real camera
+==================  =======================================================================
 
 :func:`rig_for` turns a scenario and a backend into a :class:`Rig`: one :class:`ProcessSpec` per
 process (module, node name, namespace, ROS parameters), the topics to record, which node must
@@ -199,6 +201,12 @@ def _build_sim_camera(b: _Builder) -> None:
     b.add(ProcessSpec('sim', 'iocs_sim.node', names.SIM_NODE,
                       parameters={**b.seed_parameters(), 'pose_prefix': names.TRUTH_PREFIX}, role='pose_source'),
           publishes=(*truth, names.CLOCK_TOPIC))
+    _add_rendered_camera(b)
+
+
+def _add_rendered_camera(b: _Builder) -> None:
+    """A rendered camera of the true poses, and the vision node that measures them for the agents."""
+    truth = tuple(names.truth_topic(i) for i in range(b.n))
     b.add(ProcessSpec('camera', 'iocs_vision.camera', names.CAMERA_NODE,
                       parameters=b.options.camera.camera_parameters(), role='camera'),
           publishes=(names.CAMERA_IMAGE,))
@@ -226,13 +234,18 @@ def _add_bridges(b: _Builder, devices: Mapping[int, str], parameters: Mapping[st
         b.record[names.odom_topic(i)] = 'nav_msgs/msg/Odometry'
 
 
-def _build_emulated(b: _Builder) -> None:
+def _build_emulated(b: _Builder, camera: bool = False) -> None:
     from epuck_bridge.emulated import device_link
 
     devices_dir = (b.options.run_dir / 'devices').resolve()
-    b.add(ProcessSpec('robots', 'epuck_bridge.emulated', names.EMULATED_ROBOTS_NODE,
-                      parameters={'devices_dir': str(devices_dir)}, role='pose_source'),
-          publishes=_pose_topics(b.n))
+    parameters = {'devices_dir': str(devices_dir), **b.seed_parameters()}
+    if camera:
+        parameters['pose_prefix'] = names.TRUTH_PREFIX
+    b.add(ProcessSpec('robots', 'epuck_bridge.emulated', names.EMULATED_ROBOTS_NODE, parameters=parameters,
+                      role='pose_source'),
+          publishes=tuple(names.truth_topic(i) for i in range(b.n)) if camera else _pose_topics(b.n))
+    if camera:
+        _add_rendered_camera(b)
     _add_bridges(b, {i: str(device_link(devices_dir, i)) for i in range(b.n)}, {'command_rate': 50.0}, True)
 
 
@@ -251,11 +264,14 @@ def _build_epuck(b: _Builder) -> None:
 
 BACKENDS: dict[str, Backend] = {
     'sim': Backend('sim', 'the kinematic simulator publishes ideal poses', (), '', _build_sim),
-    'sim+camera': Backend('sim+camera', 'simulator -> rendered camera -> vision node -> agents (free-running)',
-                          ('run.mode=free', 'run.sim_collisions=true'), 'rendered.yaml', _build_sim_camera,
-                          needs_camera=True),
+    'sim+camera': Backend('sim+camera', 'simulator -> rendered camera -> vision node -> agents (lock-step or '
+                          'free-running, as the scenario says)', ('run.sim_collisions=true',), 'rendered.yaml',
+                          _build_sim_camera, needs_camera=True),
     'emulated': Backend('emulated', 'e-puck emulators on ptys and one bridge per robot (free-running)',
                         ('run.mode=free',), '', _build_emulated),
+    'emulated+camera': Backend('emulated+camera', 'e-puck emulators -> rendered camera -> vision node -> agents -> '
+                               'bridges -> ptys (free-running)', ('run.mode=free',), 'rendered.yaml',
+                               lambda b: _build_emulated(b, camera=True), needs_camera=True),
     'epuck': Backend('epuck', 'real e-pucks from the hardware file, poses from the vision node (free-running)',
                      ('run.mode=free',), 'webcam.yaml', _build_epuck),
 }

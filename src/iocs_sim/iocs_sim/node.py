@@ -38,6 +38,7 @@ from rosgraph_msgs.msg import Clock
 from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_formation, ns_to_stamp, pose_to_msg, stamp_to_ns
 from iocs_agent.graph import PublisherWatch
+from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
@@ -191,6 +192,8 @@ class SimNode(Node):
             return
         self.poses = self.world.step(self.poses, self.commands[:, 0], self.commands[:, 1])
         self.tick += 1
+        if stamp_ns is not None and self.t0_ns is not None:  # free-running: the tick of the wall clock
+            self.tick = max(self.tick, tick_of_stamp(stamp_ns, self.t0_ns, self.dt))
         self._publish_tick(stamp_ns)
         if self.tick % 500 == 0:
             self.get_logger().info(f'tick {self.tick}')

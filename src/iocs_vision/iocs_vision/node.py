@@ -18,9 +18,14 @@ VisionNode parameters:
 Publishes ``/agent_<i>/pose`` (world frame, metres, stamped with the frame's time) for every marker
 found in a frame (a lost marker gets no pose), and ``/vision/diagnostics`` (found/lost per agent,
 processing latency). Bad frames and a camera that stops are logged and the node keeps running.
+In a lock-step run (the scenario's ``run.mode``) every frame is processed and a marker that is not
+found gets a "lost" message (frame ``lost``, see :func:`iocs_agent.conversions.lost_pose_msg`), so
+that the agents can finish the tick (a robot that is not seen stops for it).
 
 RenderedCameraNode renders frames from the simulator's ground-truth poses (``/sim/truth/agent_<i>/pose``)
-and publishes them on ``/camera/image_raw`` (mono8), stamped with the poses' time.
+and publishes them on ``/camera/image_raw`` (mono8), stamped with the poses' time. In a lock-step
+run every tick is rendered, with noise drawn from a generator seeded by the tick, so that a run
+through the camera is the same run after run.
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import msg_to_pose, ns_to_stamp, pose_to_msg, stamp_to_ns
+from iocs_agent.conversions import lost_pose_msg, msg_to_pose, ns_to_stamp, pose_to_msg, stamp_to_ns
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_vision.calibration import FloorCalibration, load_calibration
@@ -48,8 +53,10 @@ from iocs_vision.detect import ArucoDetector, OrbDetector, check_frame
 from iocs_vision.markers import aruco_template, orb_template
 from iocs_vision.render import Look, annotate, render
 
-IMAGE_TOPIC = '/camera/image_raw'
+IMAGE_TOPIC = names.CAMERA_IMAGE
 DEBUG_IMAGE_TOPIC = '/vision/debug_image'
+# Lock-step: one frame in flight (the simulator waits for the commands of the frame's tick), none dropped.
+LOCKSTEP_IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
 
 
 DEFAULT_MARKER_PX = 40  # marker side when neither the parameter nor the robot's body size gives one
@@ -144,6 +151,7 @@ class VisionNode(Node):
             raise ValueError('parameter scenario_file is not set')
         sc = load_scenario(path)
         self.n = sc.num_agents
+        self.lockstep = sc.run.mode == 'lockstep'
         cal_file = str(self.get_parameter('calibration_file').value)
         margin = float(self.get_parameter('view_margin').value)
         self.calibration = (load_calibration(cal_file) if cal_file
@@ -157,7 +165,7 @@ class VisionNode(Node):
             self.detector = ArucoDetector(self.n)
         else:
             raise ValueError(f"detector must be orb or aruco, got {kind!r}")
-        self.pose_pubs = [self.create_publisher(PoseStamped, names.pose_topic(i), qos.publisher_qos('free'))
+        self.pose_pubs = [self.create_publisher(PoseStamped, names.pose_topic(i), qos.publisher_qos(sc.run.mode))
                           for i in range(self.n)]
         self.diag_pub = self.create_publisher(DiagnosticArray, names.VISION_DIAGNOSTICS, 10)
         self.debug_pub = (self.create_publisher(Image, DEBUG_IMAGE_TOPIC, image_qos('reliable'))
@@ -172,7 +180,8 @@ class VisionNode(Node):
         source = str(self.get_parameter('source').value)
         if source == 'topic':
             self.create_subscription(Image, str(self.get_parameter('image_topic').value), self._on_image,
-                                     image_qos(str(self.get_parameter('image_reliability').value)))
+                                     LOCKSTEP_IMAGE_QOS if self.lockstep
+                                     else image_qos(str(self.get_parameter('image_reliability').value)))
         else:
             self._capture = threading.Thread(target=self._capture_loop, args=(source,), daemon=True)
             self._capture.start()
@@ -195,6 +204,9 @@ class VisionNode(Node):
             poses[agent] = pose
             self.pose_pubs[agent].publish(pose_to_msg(pose, stamp_ns))
             self.found_count[agent] += 1
+        if self.lockstep:
+            for agent in set(range(self.n)) - set(hits):
+                self.pose_pubs[agent].publish(lost_pose_msg(stamp_ns))
         self.frames += 1
         self.latency_ms = (time.perf_counter() - start) * 1e3
         if self.debug_pub is not None:
@@ -285,6 +297,8 @@ class RenderedCameraNode(Node):
         self.declare_parameter('view_margin', 0.0, d(description='floor seen beyond the arena [m]'))
         sc = load_scenario(str(self.get_parameter('scenario_file').value))
         self.n = sc.num_agents
+        self.lockstep = sc.run.mode == 'lockstep'
+        self.dt = sc.control.dt
         self.calibration, self.size = scenario_camera(sc.arena, sc.metres_per_pixel,
                                                       float(self.get_parameter('view_margin').value))
         size = self.marker_size_px = marker_side_px(int(self.get_parameter('marker_size_px').value), sc,
@@ -300,10 +314,11 @@ class RenderedCameraNode(Node):
                            if self.look.noise > 0 else None)
         self.frames = 0
         self.pending: dict[int, dict[int, np.ndarray]] = {}
-        self.image_pub = self.create_publisher(Image, IMAGE_TOPIC, image_qos('reliable'))
+        self.image_pub = self.create_publisher(Image, IMAGE_TOPIC,
+                                               LOCKSTEP_IMAGE_QOS if self.lockstep else image_qos('reliable'))
         for i in range(self.n):
             self.create_subscription(PoseStamped, names.truth_topic(i), lambda m, i=i: self._on_truth(i, m),
-                                     qos.publisher_qos('free'))
+                                     qos.subscriber_qos(sc.run.mode) if self.lockstep else qos.publisher_qos('free'))
 
     def _on_truth(self, agent: int, msg: PoseStamped) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -315,6 +330,8 @@ class RenderedCameraNode(Node):
             for old in [s for s in self.pending if s <= stamp]:
                 del self.pending[old]
             poses = np.array([slot[i] for i in range(self.n)])
+            if self.lockstep:  # the same frame for the same tick, run after run
+                self.rng = np.random.default_rng(round(stamp / (self.dt * 1e9)))
             frame, _ = render(poses, self.templates, self.calibration, self.size, self.look, self.rng,
                               noise_field=self._noise())
             self.image_pub.publish(array_to_image(frame, stamp))
