@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from epuck_bridge.kinematics import EpuckGeometry, odometry, steps_to_twist, twist_to_steps
+from epuck_bridge.kinematics import EpuckGeometry, max_steps_per_second, odometry, steps_to_twist, twist_to_steps
 
 EPUCK = EpuckGeometry()
 
@@ -35,3 +35,11 @@ def test_bad_inputs():
         twist_to_steps(float('nan'), 0.0, EPUCK)
     with pytest.raises(ValueError, match='wheel_diameter'):
         EpuckGeometry(wheel_diameter=0.0)
+
+
+def test_one_table_of_generation_limits():
+    assert max_steps_per_second('epuck1') == 1000 and max_steps_per_second('epuck2') == 1100
+    assert EpuckGeometry.of('epuck2', axle_length=0.052) == EpuckGeometry(axle_length=0.052, max_steps_per_second=1100)
+    assert twist_to_steps(1.0, 0.0, EpuckGeometry.of('epuck2')) == (1100, 1100)
+    with pytest.raises(ValueError, match='epuck1, epuck2'):
+        max_steps_per_second('epuck3')

@@ -9,6 +9,8 @@ from typing import Any
 
 import yaml
 
+from epuck_bridge.kinematics import GENERATIONS, max_steps_per_second
+
 
 class HardwareError(ValueError):
     """A hardware file that cannot be used; the message names the file and the field."""
@@ -30,7 +32,7 @@ class Hardware:
 
     @property
     def max_steps_per_second(self) -> int:
-        return 1000 if self.generation == 'epuck1' else 1100
+        return max_steps_per_second(self.generation)
 
 
 _TOP = {'generation', 'command_rate', 'watchdog', 'robots'}
@@ -48,8 +50,8 @@ def parse_hardware(raw: Any, source: str, num_agents: int) -> Hardware:
         if key not in _TOP:
             raise fail(str(key), f'unknown key (allowed: {", ".join(sorted(_TOP))})')
     generation = raw.get('generation', 'epuck1')
-    if generation not in ('epuck1', 'epuck2'):
-        raise fail('generation', f"must be epuck1 or epuck2, got {generation!r}")
+    if generation not in GENERATIONS:
+        raise fail('generation', f"must be {' or '.join(GENERATIONS)}, got {generation!r}")
     rate = raw.get('command_rate', 20.0)
     if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or not 0 < rate <= 100:
         raise fail('command_rate', f'must be a number in (0, 100] Hz, got {rate!r}')

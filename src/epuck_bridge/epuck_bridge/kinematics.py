@@ -14,6 +14,18 @@ import numpy as np
 
 from iocs_agent.kinematics import WheelLimits, integrate_unicycle, saturate_twist, twist_to_wheels, wheels_to_twist
 
+#: The firmware's wheel-rate clamp [steps/s] per robot generation (docs/epuck_bridge.md).
+MAX_STEPS_PER_SECOND = {'epuck1': 1000, 'epuck2': 1100}
+GENERATIONS = tuple(MAX_STEPS_PER_SECOND)
+
+
+def max_steps_per_second(generation: str) -> int:
+    """The wheel-rate limit [steps/s] of ``epuck1`` (1000) or ``epuck2`` (1100)."""
+    try:
+        return MAX_STEPS_PER_SECOND[generation]
+    except (KeyError, TypeError):
+        raise ValueError(f'generation must be one of {", ".join(GENERATIONS)}, got {generation!r}') from None
+
 
 @dataclass(frozen=True)
 class EpuckGeometry:
@@ -40,6 +52,11 @@ class EpuckGeometry:
     @property
     def steps_per_metre(self) -> float:
         return self.steps_per_revolution / (math.pi * self.wheel_diameter)
+
+    @classmethod
+    def of(cls, generation: str, **dimensions: float) -> EpuckGeometry:
+        """The geometry of a generation (its speed limit), with the given dimensions [m]."""
+        return cls(**dimensions, max_steps_per_second=max_steps_per_second(generation))
 
     @property
     def limits(self) -> WheelLimits:
