@@ -70,11 +70,49 @@ def test_unwrap_steps_inverts_int16_wrap(start, delta):
         assert p.unwrap_steps(start, current) == delta
 
 
-@given(st.binary(max_size=64))
-def test_resync_converges_from_any_garbage(garbage):
+def test_the_cycle_chain_reads_first_and_sets_the_speed_last():
+    chain = p.command_chain(300, -300, proximity=True)
+    assert chain == bytes.fromhex('AFB2BC2C01D4FE0000')
+    assert p.reply_length(chain) == 20
+
+
+def test_a_byte_lost_in_the_speed_payload_cannot_reach_full_speed_nor_hang_the_chain():
+    # The payload takes the first terminator as its high byte: at most 255 steps/s on that wheel,
+    # and the second terminator still ends the chain, so the reply comes.
+    chain = p.command_chain(300, -300)
     robot = EpuckEmulator('epuck1')
+    reply = robot.feed(chain[:-3] + chain[-2:])  # the right wheel's high byte lost
+    assert len(reply) == 4
+    assert robot.commanded == [300, 0x00D4]
+    # The old order (set speed, then get steps) took 0xAF as the high byte: -20736, full reverse.
+    old = p.binary_chain(p.binary_set_speed(300, -300), bytes([p.GET_STEPS]))
+    robot = EpuckEmulator('epuck1')
+    assert robot.feed(old[:4] + old[5:]) == b''  # and no reply: the terminator was payload
+    assert robot.wheel_rates()[1] == -1000.0
+
+
+@given(st.binary(max_size=64), st.integers(-1100, 1100), st.integers(-1100, 1100),
+       st.sampled_from(['epuck1', 'epuck2']))
+def test_the_recovery_burst_converges_from_any_state_and_sets_the_rates(garbage, left, right, generation):
+    robot = EpuckEmulator(generation)
     robot.feed(garbage)
-    reply = robot.feed(p.RESYNC)
-    assert reply.endswith(b'e,') is False and b'e,' in reply
-    # After the resync the robot answers a fresh binary request exactly.
-    assert len(robot.feed(p.binary_chain(bytes([p.GET_STEPS])))) == 4
+    burst = p.recovery_burst(left, right)
+    assert len(burst) < 64  # the e-puck1's receive ring
+    reply = robot.feed(burst)
+    assert p.find_speed_echo(reply, left, right) == len(reply)  # the echo is the last thing
+    assert robot.commanded == [left, right]
+    # After it the robot answers a binary request exactly (no CR/LF trap).
+    assert len(robot.feed(p.command_chain(left, right))) == 4
+
+
+def test_speed_echo_is_found_behind_leftover_binary_bytes_and_only_for_these_rates():
+    # What a late binary reply leaves in front of the echo (issue 11).
+    stream = b'\x00\x00\x00\x00d\r\ne,100,100\r\n'
+    assert p.find_speed_echo(stream, 100, 100) == len(stream)
+    assert p.find_speed_echo(stream, 0, 0) is None
+    assert p.find_speed_echo(b'e,100,100\r', 100, 100) is None  # not complete yet
+
+
+def test_proximity_readings_are_signed():
+    data = b''.join(v.to_bytes(2, 'little', signed=True) for v in (-3, 0, 158, 4095, 1, 2, 3, 4))
+    assert p.parse_proximity(data) == (-3, 0, 158, 4095, 1, 2, 3, 4)

@@ -1,13 +1,14 @@
-"""The e-puck advanced sercom protocol, ASCII and binary: encoding, strict reply parsing, resync.
+"""The e-puck advanced sercom protocol, ASCII and binary: encoding, strict reply parsing, recovery.
 
-Pure (no I/O, no ROS). Facts from ``shared/design/epuck.md`` (GCtronic firmware sources):
+Pure (no I/O, no ROS). Facts from the GCtronic firmware sources (docs/epuck_bridge.md):
 
 * ASCII: a command line ends in ``\\r``; a reply is a lower-case letter, comma-separated fields and
   ``\\r\\n``; an unknown command answers ``z,Command not found``.
 * Binary: the negated command letter (bit 7 set), little-endian payloads read by length, commands
   chained until a ``0x00``; all replies of a chain come after the ``0x00``; setters reply nothing.
-* A lost byte desynchronises every later binary parse; :data:`RESYNC` converges from any state
-  (about forty ``0x00``, ``\\r``, then ``E\\r`` whose ``e,...`` reply marks the boundary).
+* A lost byte desynchronises every later binary parse; :func:`recovery_burst` converges from any
+  state and sets the wheel rates on the way (forty ``0x00``, ``\\r``, ``D,l,r\\r``, ``E\\r``), and
+  the ``e,l,r`` echo of those rates (:func:`find_speed_echo`) marks where the stream is again.
 """
 
 from __future__ import annotations
@@ -28,9 +29,9 @@ GET_PROXIMITY = 0xB2  # -'N': reply 8 x uint16
 PAYLOAD = {SET_SPEED: 4, GET_SPEED: 0, GET_STEPS: 0, SET_STEPS: 4, SET_LED: 2, GET_PROXIMITY: 0}
 REPLY = {SET_SPEED: 0, GET_SPEED: 4, GET_STEPS: 4, SET_STEPS: 0, SET_LED: 0, GET_PROXIMITY: 16}
 
-#: Converges from any robot state: ends a pending binary chain and an ASCII line, then asks for
-#: the speeds, whose ``e,l,r`` reply shows where the stream is again.
-RESYNC = b'\x00' * 40 + b'\r' + b'E\r'
+#: Ends any pending binary chain: the longest payload of a firmware command (e-puck1 RGB panel,
+#: 35 bytes) filled with zeros, then the chain's terminator; zeros at the top level are ignored.
+FLUSH = b'\x00' * 40
 
 
 class ProtocolError(ValueError):
@@ -74,6 +75,42 @@ ASCII_GET_SPEED = b'E\r'
 ASCII_GET_STEPS = b'Q\r'
 ASCII_VERSION = b'V\r'
 ASCII_PROXIMITY = b'N\r'
+
+def setter_chain(left: int, right: int) -> bytes:
+    """Binary "set the wheel rates" alone: no reply, so it may go out while a reply is awaited.
+
+    Takes effect when the robot's parser is at the top level (after a complete chain or ASCII
+    line). Two terminators, as :func:`command_chain`.
+    """
+    return bytes([SET_SPEED]) + struct.pack('<hh', _int16('left', left), _int16('right', right)) + b'\x00\x00'
+
+
+#: :func:`setter_chain` of a stop.
+STOP_CHAIN = b'\xbc\x00\x00\x00\x00\x00\x00'
+
+
+def recovery_burst(left: int, right: int) -> bytes:
+    """Bytes that set the wheel rates [steps/s] from *any* parser state, then ask for an echo.
+
+    :data:`FLUSH` ends a pending binary chain (a lost payload byte leaves the robot waiting for
+    more), the ``\\r`` ends a pending ASCII line (its C string ends at the first zero byte) or is
+    skipped as a leading line ending, ``D,l,r`` sets the rates in ASCII, whose parsing does not
+    depend on where the stream was, and ``E`` echoes them as ``e,l,r``. After it the parser is at
+    the top level, so binary chains may follow at once. 57 bytes at most: less than the e-puck1's
+    64-byte receive ring.
+    """
+    return FLUSH + b'\r' + ascii_set_speed(left, right) + ASCII_GET_SPEED
+
+
+def find_speed_echo(stream: bytes, left: int, right: int) -> int | None:
+    """Where the ``e,left,right\\r\\n`` echo of a :func:`recovery_burst` ends in ``stream``, or None.
+
+    Tolerant of whatever precedes it (late binary replies, ``d``, ``z,...`` lines): only the exact
+    echo of the rates just set counts, so an older echo of other rates is never taken for it.
+    """
+    marker = f'e,{left},{right}\r\n'.encode('ascii')
+    at = stream.rfind(marker)
+    return None if at < 0 else at + len(marker)
 
 
 @dataclass(frozen=True)
@@ -137,6 +174,20 @@ def binary_chain(*commands: bytes) -> bytes:
     return b''.join(commands) + b'\x00'
 
 
+def command_chain(left: int, right: int, proximity: bool = False) -> bytes:
+    """The bridge's chain of one cycle: read the step counters (and the proximity sensors), then
+    set the wheel rates [steps/s], then two ``0x00``.
+
+    The order and the second terminator limit what a byte lost on the way to the robot can do:
+    the set-speed payload then takes a terminator as its last byte (not a command byte such as
+    ``0xAF``, which as a high byte is a wheel rate of -20736, clamped to full reverse), the other
+    terminator still ends the chain, and the wrong rate lasts until the next cycle instead of a
+    reply timeout. At the top level a zero is ignored.
+    """
+    reads = [bytes([GET_STEPS])] + ([bytes([GET_PROXIMITY])] if proximity else [])
+    return binary_chain(*reads, binary_set_speed(left, right)) + b'\x00'
+
+
 def reply_length(chain: bytes) -> int:
     """How many reply bytes a chain made by :func:`binary_chain` produces."""
     total, i = 0, 0
@@ -158,9 +209,10 @@ def parse_pair(data: bytes) -> tuple[int, int]:
 
 
 def parse_proximity(data: bytes) -> tuple[int, ...]:
+    """The 8 calibrated proximity readings (signed: the firmware subtracts ambient light and an offset)."""
     if len(data) != 16:
         raise ProtocolError(f'expected 16 bytes of proximity, got {len(data)}')
-    return struct.unpack('<8H', data)
+    return struct.unpack('<8h', data)
 
 
 def unwrap_steps(previous: int, current: int) -> int:
