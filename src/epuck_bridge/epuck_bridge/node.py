@@ -1,17 +1,25 @@
-"""The bridge node: ``cmd_vel`` of one agent to its e-puck, odometry and diagnostics back.
+"""The bridge node: ``cmd_vel`` of one agent to its e-puck; odometry, proximity and diagnostics back.
 
 Parameters:
     device (str): ``/dev/rfcommN`` (after ``rfcomm bind``), a pty of the emulator, ``bt:MAC`` or
         ``tcp:HOST:PORT``. Required.
+    generation (str, default ``epuck1``): ``epuck1`` or ``epuck2``; sets the wheel-rate limit.
     command_rate (float, Hz, default 20): at most this many command round trips per second; one
         request is in flight at a time, so a slower link simply gives fewer.
     watchdog (float, s, default 0.25): commands older than this stop the wheels (at most 0.3).
-    reply_timeout (float, s, default 0.2), max_steps_per_second (int, default 1000; e-puck2 1100),
-    wheel_diameter (m, 0.041), axle_length (m, 0.053).
+    reply_timeout (float, s, default 0.2), wheel_diameter (m, 0.041), axle_length (m, 0.053),
+    max_steps_per_second (int, default 0: the generation's limit).
+    proximity_every (int, default 1): read the 8 IR proximity sensors in every k-th exchange (0: never).
+    source_stamps (bool, default true): a command's age counts from its publisher's stamp (same host,
+        or synchronised clocks); false: from when the bridge received it.
 
 In namespace ``/agent_<i>``: subscribes ``cmd_vel`` (geometry_msgs/Twist), publishes ``odom``
-(nav_msgs/Odometry from the step counters, int16 wrap handled) and ``/diagnostics``.
-The serial I/O runs on a worker thread, so a blocking open or a dead link never stalls callbacks.
+(nav_msgs/Odometry from the step counters, int16 wrap handled), ``proximity`` (geometry_msgs/PoseArray
+in ``agent_<i>/base_link``: one pose per sensor that sees an obstacle, at the estimated point, facing
+along the sensor; empty when nothing is seen) and ``/diagnostics``.
+
+The subscription only stamps the command and hands it over (no lock is ever held across serial
+I/O); a worker thread does all the I/O (:func:`epuck_bridge.bridge.run_loop`).
 """
 
 from __future__ import annotations
@@ -24,78 +32,119 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Pose, PoseArray, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from epuck_bridge.bridge import BridgeCore, CycleResult
+from epuck_bridge import proximity
+from epuck_bridge.bridge import BridgeCore, CycleResult, run_loop
 from epuck_bridge.client import EpuckClient, open_transport
-from epuck_bridge.kinematics import EpuckGeometry
+from epuck_bridge.kinematics import EpuckGeometry, max_steps_per_second
+from iocs_agent import names, qos
 from iocs_agent.geometry import yaw_to_quaternion
 from iocs_agent.spin import NODE_DEFAULTS, run_node
+
+#: Measured in bench/epuck_link.py: reading the sensors in every exchange costs little command rate.
+DEFAULT_PROXIMITY_EVERY = 1
 
 
 class BridgeNode(Node):
     """One robot."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__('epuck_bridge', **{**NODE_DEFAULTS, **node_kwargs})
+        super().__init__(names.BRIDGE_NODE, **{**NODE_DEFAULTS, **node_kwargs})
         d = ParameterDescriptor
         self.declare_parameter('device', '', d(description='/dev/rfcommN, emulator pty, bt:MAC or tcp:HOST:PORT'))
+        self.declare_parameter('generation', 'epuck1', d(description='epuck1 or epuck2'))
         self.declare_parameter('command_rate', 20.0, d(description='largest command rate [Hz]'))
         self.declare_parameter('watchdog', 0.25, d(description='stop when commands are older [s]'))
         self.declare_parameter('reply_timeout', 0.2, d(description='reply timeout [s]'))
-        self.declare_parameter('max_steps_per_second', 1000, d(description='1000 e-puck1, 1100 e-puck2'))
+        self.declare_parameter('max_steps_per_second', 0, d(description='0: the limit of the generation'))
         self.declare_parameter('wheel_diameter', 0.041, d(description='[m]'))
         self.declare_parameter('axle_length', 0.053, d(description='[m]'))
+        self.declare_parameter('proximity_every', DEFAULT_PROXIMITY_EVERY,
+                               d(description='read the IR proximity sensors every k-th exchange (0: never)'))
+        self.declare_parameter('source_stamps', True, d(description="a command's age from its publisher's stamp"))
         device = str(self.get_parameter('device').value)
         if not device:
             raise ValueError('parameter device is not set')
         self.device = device
+        limit = int(self.get_parameter('max_steps_per_second').value) or max_steps_per_second(
+            str(self.get_parameter('generation').value))
         geometry = EpuckGeometry(float(self.get_parameter('wheel_diameter').value),
-                                 float(self.get_parameter('axle_length').value), 1000,
-                                 int(self.get_parameter('max_steps_per_second').value))
+                                 float(self.get_parameter('axle_length').value), 1000, limit)
         timeout = float(self.get_parameter('reply_timeout').value)
+        rate = float(self.get_parameter('command_rate').value)
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f'command_rate must be a positive number of Hz, got {rate}')
         self.core = BridgeCore(lambda: EpuckClient(open_transport(device), timeout), geometry,
-                               float(self.get_parameter('watchdog').value))
-        self.period = 1.0 / float(self.get_parameter('command_rate').value)
-        self.lock = threading.Lock()
-        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, 10)
+                               float(self.get_parameter('watchdog').value), period=1.0 / rate,
+                               proximity_every=int(self.get_parameter('proximity_every').value))
+        self.source_stamps = bool(self.get_parameter('source_stamps').value)
+        parsed = names.parse_agent_topic(f'{self.get_namespace()}/cmd_vel')
+        self.body_frame = names.body_frame(parsed[0]) if parsed else 'base_link'
+        self.create_subscription(Twist, 'cmd_vel', self._on_cmd, qos.command_qos('free'))
         self.odom_pub = self.create_publisher(Odometry, 'odom', 10)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.proximity_pub = self.create_publisher(PoseArray, 'proximity', qos.publisher_qos('free'))
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
         self.last: CycleResult = CycleResult(False, error='starting')
         self.cycles: list[float] = []
+        self.recoveries = 0
+        self.old_commands = 0  # refused: published longer ago than the watchdog
+        self._state = 'starting'
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._worker = threading.Thread(target=self._run, daemon=True)
         self._worker.start()
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(f'bridging {self.get_namespace()}/cmd_vel to {device}')
 
-    def _on_cmd(self, msg: Twist) -> None:
+    def _on_cmd(self, msg: Twist, info: dict) -> None:
+        received = time.monotonic()
+        age = 0.0
+        published = info.get('source_timestamp', 0) if self.source_stamps else 0
+        if published > 0:
+            age = max(0.0, (time.time_ns() - published) * 1e-9)
+        if age > self.core.watchdog:
+            self.old_commands += 1
+            self.get_logger().warning(f'ignored a command published {age:.2f} s ago (more than the watchdog; '
+                                      'if the publisher runs on another host, are the clocks in sync? '
+                                      'source_stamps:=false counts from receipt)', throttle_duration_sec=5.0)
+            return
         try:
-            with self.lock:
-                self.core.set_command(msg.linear.x, msg.angular.z)
+            self.core.set_command(msg.linear.x, msg.angular.z, stamp=received - age)
         except ValueError as exc:
             self.get_logger().error(f'ignored: {exc}', throttle_duration_sec=5.0)
+            return
+        self._wake.set()
+
+    def _wait(self, seconds: float) -> None:
+        self._wake.wait(seconds)
+        self._wake.clear()
 
     def _run(self) -> None:
-        was_up = None
-        while not self._stop.is_set():
-            start = time.monotonic()
-            with self.lock:
-                result = self.core.cycle()
-            self.last = result
-            if result.link_up != was_up:
-                if result.link_up:
-                    self.get_logger().info(f'link to {self.device} up')
-                else:
-                    self.get_logger().error(f'link to {self.device} down: {result.error}')
-                was_up = result.link_up
-            if result.link_up and result.pose is not None:
-                self.cycles.append(start)
-                self._publish_odom(result)
-            self._stop.wait(max(0.0, self.period - (time.monotonic() - start)))
+        run_loop(self.core, self._wait, lambda: not self._stop.is_set(), self._handle)
+
+    def _handle(self, result: CycleResult) -> None:
+        self.last = result
+        state = 'up' if result.link_up else ('no answer' if result.connected else 'down')
+        log = self.get_logger()
+        if state != self._state:
+            if state == 'down':
+                log.error(f'link to {self.device} down: {result.error}')
+            elif state == 'no answer':
+                log.warning(f'{self.device}: {result.error}; recovering (the wheels get the current command or a '
+                            'stop)', throttle_duration_sec=5.0)
+            elif self._state in ('starting', 'down'):
+                log.info(f'link to {self.device} up')
+            self._state = state
+        self.recoveries += result.recovered
+        if result.link_up and result.pose is not None:
+            self.cycles.append(time.monotonic())
+            self._publish_odom(result)
+        if result.proximity is not None:
+            self._publish_proximity(result.proximity)
 
     def _publish_odom(self, result: CycleResult) -> None:
         msg = Odometry()
@@ -109,8 +158,25 @@ class BridgeNode(Node):
         msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = q[2], q[3]
         if result.twist is not None:
             msg.twist.twist.linear.x, msg.twist.twist.angular.z = result.twist
+        self._publish(self.odom_pub, msg)
+
+    def _publish_proximity(self, readings: tuple[int, ...]) -> None:
+        msg = PoseArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self.body_frame
+        points, angles = proximity.obstacle_points(readings)
+        for (x, y), angle in zip(points, angles, strict=True):
+            pose = Pose()
+            pose.position.x, pose.position.y = float(x), float(y)
+            q = yaw_to_quaternion(float(angle))
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(c) for c in q)
+            msg.poses.append(pose)
+        self._publish(self.proximity_pub, msg)
+
+    @staticmethod
+    def _publish(publisher: Any, msg: Any) -> None:
         try:
-            self.odom_pub.publish(msg)
+            publisher.publish(msg)
         except Exception:  # the context is shutting down
             pass
 
@@ -119,25 +185,29 @@ class BridgeNode(Node):
         self.cycles = [t for t in self.cycles if now - t < 5.0]
         rate = len(self.cycles) / 5.0
         r = self.last
+        client = self.core.client
         status = DiagnosticStatus(
             level=DiagnosticStatus.OK if r.link_up else DiagnosticStatus.ERROR,
             name=f'epuck_bridge: {self.get_namespace()}', hardware_id=self.device,
-            message='link up' if r.link_up else f'link down: {r.error}',
+            message='link up' if r.link_up else f'link {self._state}: {r.error}',
             values=[KeyValue(key='round_trip_ms', value=f'{r.round_trip * 1e3:.2f}' if math.isfinite(r.round_trip)
                              else '-'),
                     KeyValue(key='command_rate_hz', value=f'{rate:.1f}'),
                     KeyValue(key='watchdog_stop', value=str(r.stale).lower()),
-                    KeyValue(key='errors', value=str(self.core.errors))])
+                    KeyValue(key='errors', value=str(self.core.errors)),
+                    KeyValue(key='recoveries', value=str(self.recoveries)),
+                    KeyValue(key='expiry_stops', value=str(client.expiry_stops if client else 0)),
+                    KeyValue(key='old_commands', value=str(self.old_commands))])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(msg)
+        self._publish(self.diag_pub, msg)
 
     def shutdown(self) -> None:
         """Stop the worker, then the wheels."""
         self._stop.set()
+        self._wake.set()
         self._worker.join(timeout=2.0)
-        with self.lock:
-            self.core.stop()
+        self.core.stop()
 
 
 def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None) -> list[BridgeNode]:
@@ -147,9 +217,9 @@ def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None) -> lis
     from epuck_bridge.config import load_hardware
 
     hw = load_hardware(hardware_file, num_agents)
-    return [BridgeNode(namespace=f'/agent_{r.agent}', context=context, parameter_overrides=[
+    return [BridgeNode(namespace=names.agent_namespace(r.agent), context=context, parameter_overrides=[
         Parameter('device', value=r.device), Parameter('command_rate', value=hw.command_rate),
-        Parameter('watchdog', value=hw.watchdog), Parameter('max_steps_per_second', value=hw.max_steps_per_second)])
+        Parameter('watchdog', value=hw.watchdog), Parameter('generation', value=hw.generation)])
         for r in hw.robots]
 
 
