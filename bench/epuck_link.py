@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
-"""Command round trip and the highest sustainable command rate against the e-puck emulator.
+"""Command round trip and the highest sustainable command rate against the e-puck emulator, with
+and without the proximity sensors in the chain.
 
 The emulator runs on a pseudo-terminal with the robot's serial framing (115200 baud, 10 bits per
-byte) and a configurable reply latency; the client sends what the bridge sends every cycle (set
-speed + get steps in one binary chain, 7 bytes out, 4 back) with one request in flight.
+byte) and a configurable reply latency; the client sends what the bridge sends every cycle (read
+the step counters, optionally the 8 proximity sensors, set the speed, in one binary chain: 8 or 9
+bytes out, 4 or 20 back) with one request in flight.
 """
 
 from __future__ import annotations
@@ -17,33 +19,40 @@ from epuck_bridge.client import EpuckClient, open_transport
 from epuck_bridge.emulator import PtyRobot
 
 
+def measure(latency: float, proximity: bool, seconds: float) -> tuple[np.ndarray, float]:
+    """Round trips [ms] and the sustained rate [commands/s]."""
+    robot = PtyRobot('epuck1', latency=latency, baud=115200)
+    try:
+        client = EpuckClient(open_transport(robot.device), reply_timeout=1.0)
+        client.resync()
+        trips = []
+        k = 0
+        start = time.monotonic()
+        while time.monotonic() < start + seconds:
+            client.command(100 + k % 50, -100, proximity)
+            trips.append(client.last_round_trip)
+            k += 1
+        return np.array(trips) * 1e3, k / (time.monotonic() - start)
+    finally:
+        robot.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--seconds', type=float, default=5.0)
     parser.add_argument('--latency', type=float, nargs='+', default=[0.0, 0.005, 0.02],
                         help='reply latencies of the emulated radio link [s]')
     args = parser.parse_args()
-    print('e-puck link, binary set-speed + get-steps chain, 115200-baud framing')
-    print('  latency   round trip p50 / p95 / max [ms]   sustained rate [commands/s]')
+    print('e-puck link, binary chain [get steps (+ proximity)] + set speed, 115200-baud framing')
+    print('  latency  proximity   round trip p50 / p95 / max [ms]   sustained rate [commands/s]')
     for latency in args.latency:
-        robot = PtyRobot('epuck1', latency=latency, baud=115200)
-        try:
-            client = EpuckClient(open_transport(robot.device), reply_timeout=1.0)
-            client.resync()
-            trips = []
-            end = time.monotonic() + args.seconds
-            k = 0
-            start = time.monotonic()
-            while time.monotonic() < end:
-                client.set_speed_and_get_steps(100 + k % 50, -100)
-                trips.append(client.last_round_trip)
-                k += 1
-            rate = k / (time.monotonic() - start)
-            ms = np.array(trips) * 1e3
-            print(f'  {latency * 1e3:5.1f} ms  {np.percentile(ms, 50):6.2f} / {np.percentile(ms, 95):6.2f} / '
-                  f'{ms.max():6.2f}            {rate:7.0f}')
-        finally:
-            robot.close()
+        rates = {}
+        for proximity in (False, True):
+            ms, rate = measure(latency, proximity, args.seconds)
+            rates[proximity] = rate
+            print(f'  {latency * 1e3:5.1f} ms  {"yes" if proximity else "no ":>9}   {np.percentile(ms, 50):6.2f} / '
+                  f'{np.percentile(ms, 95):6.2f} / {ms.max():6.2f}            {rate:7.0f}')
+        print(f'           proximity in every chain costs {100 * (1 - rates[True] / rates[False]):4.1f} % of the rate')
 
 
 if __name__ == '__main__':
