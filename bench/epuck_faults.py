@@ -14,8 +14,9 @@ Per fault (``epuck_bridge.emulator.FAULTS``) and generation it prints:
   was reopened.
 
 Three parts: ``sim`` runs BridgeCore against the emulator in simulated time (deterministic, many
-seeds); ``real`` runs the bridge node over real DDS against the emulator on a pty, commands published
-by a node at 50 Hz (so publish -> wire includes DDS, the executor and the worker's wake-up);
+seeds); ``real`` runs a bridge process (as the orchestrator starts it) against the emulator on a pty, commands
+published over DDS at 50 Hz by a node of the benchmark (so publish -> wire includes DDS, the bridge's
+executor and its worker's wake-up);
 ``deadman`` SIGKILLs a bridge process on a pty while its robot turns, notices the death by polling,
 and times ``deadman.stop_robot``.
 """
@@ -84,52 +85,66 @@ _TRIAL = 3.3  # s: the phases (2 s), then time for the stop, the silence's end a
 _DELIVERY = 0.05  # s: a stop this soon after a command was published is not spurious (DDS, executor)
 
 
+def _bridge_process(device: str, generation: str, command_rate: float, env: dict[str, str],
+                    log=subprocess.DEVNULL) -> subprocess.Popen:
+    """A bridge process for /agent_0, as the orchestrator starts it."""
+    from iocs_agent import names
+
+    return subprocess.Popen([sys.executable, '-m', 'epuck_bridge.node', '--ros-args', '-r',
+                             f'__ns:={names.agent_namespace(0)}', '-p', f'device:={device}',
+                             '-p', f'generation:={generation}', '-p', f'command_rate:={command_rate}'],
+                            env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def _end(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    proc.wait()
+
+
 def real_time(trials: int, command_rate: float, domain_id: int) -> None:
+    import tempfile
+
     import rclpy
     from geometry_msgs.msg import Twist
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.logging import LoggingSeverity
-    from rclpy.parameter import Parameter
 
-    from epuck_bridge.node import BridgeNode
     from iocs_agent import names, qos
 
-    print(f'\n== real time: bridge node over DDS + emulator on a pty, {trials} trials per row, '
-          f'command_rate {command_rate:g} Hz, commands at 50 Hz; times p50 / p90 / max [ms]')
+    print(f'\n== real time: a bridge process over DDS + emulator on a pty, {trials} trials per row, '
+          f'command_rate {command_rate:g} Hz, commands at 50 Hz; times p50 / p90 / max [ms]; '
+          f'load average {os.getloadavg()[0]:.1f} at the start')
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
+    driver = rclpy.create_node('bench_driver', context=context)
+    pub = driver.create_publisher(Twist, names.cmd_topic(0), qos.command_qos('free'))
     try:
         for name, (settings, actions) in _PTY_FAULTS.items():
             for generation in GENERATIONS:
                 robot = PtyRobot(generation, seed=1, baud=115200, **settings)
-                bridge = BridgeNode(namespace=names.agent_namespace(0), context=context, parameter_overrides=[
-                    Parameter('device', value=robot.device), Parameter('generation', value=generation),
-                    Parameter('command_rate', value=command_rate)])
-                bridge.get_logger().set_level(LoggingSeverity.ERROR)  # the faults are on purpose
-                driver = rclpy.create_node('bench_driver', context=context)
-                pub = driver.create_publisher(Twist, names.cmd_topic(0), qos.command_qos('free'))
-                executor = SingleThreadedExecutor(context=context)
-                executor.add_node(bridge)
-                executor.add_node(driver)
-                runs = []
-                try:
-                    while pub.get_subscription_count() == 0:
-                        executor.spin_once(timeout_sec=0.05)
-                    for _ in range(trials):
-                        runs.append(_trial(robot, pub, executor, Twist, actions, generation))
-                    reopens = bridge.core.connects - 1
-                finally:
-                    bridge.shutdown()
-                    bridge.destroy_node()
-                    driver.destroy_node()
-                    executor.shutdown()
-                    robot.close()
+                with tempfile.TemporaryFile() as log:
+                    proc = _bridge_process(robot.device, generation, command_rate, env, log)
+                    try:
+                        while pub.get_subscription_count() == 0 or not robot.received:
+                            time.sleep(0.05)
+                        runs = [_trial(robot, pub, Twist, actions, generation) for _ in range(trials)]
+                    finally:
+                        _end(proc)
+                        robot.close()
+                    log.seek(0)
+                    reopens = log.read().decode(errors='replace').count(' down: ')
                 report(name, generation, runs, reopens, delivery=_DELIVERY)
+        print(f'load average {os.getloadavg()[0]:.1f} at the end')
     finally:
+        driver.destroy_node()
         rclpy.try_shutdown(context=context)
 
 
-def _trial(robot: PtyRobot, pub, executor, twist_type, actions, generation: str) -> FaultRun:
+def _trial(robot: PtyRobot, pub, twist_type, actions, generation: str) -> FaultRun:
     geometry = EpuckGeometry.of(generation)
     schedule = command_schedule(geometry)
     robot.revive_link()
@@ -137,7 +152,7 @@ def _trial(robot: PtyRobot, pub, executor, twist_type, actions, generation: str)
     # Start from a stopped robot, so that every trial measures its own stop.
     deadline = time.monotonic() + 2.0
     while robot.wheel_rates() != (0.0, 0.0) and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
+        time.sleep(0.02)
     start = time.monotonic()
     log_from = (len(robot.wheel_log) - 1, len(robot.speed_log))
     timers = [threading.Timer(at, getattr(robot, action), args) for at, action, *args in actions]
@@ -145,14 +160,12 @@ def _trial(robot: PtyRobot, pub, executor, twist_type, actions, generation: str)
         timer.start()
     publishes = []
     for t, v, omega in schedule:
-        while time.monotonic() < start + t:
-            executor.spin_once(timeout_sec=max(0.0, start + t - time.monotonic()))
+        time.sleep(max(0.0, start + t - time.monotonic()))
         msg = twist_type()
         msg.linear.x, msg.angular.z = v, omega
         publishes.append((time.monotonic() - start, twist_to_steps(v, omega, geometry)))
         pub.publish(msg)
-    while time.monotonic() < start + _TRIAL:
-        executor.spin_once(timeout_sec=0.02)
+    time.sleep(max(0.0, start + _TRIAL - time.monotonic()))
     for timer in timers:
         timer.cancel()
     wheel_log = [(t - start, rates) for t, rates in robot.wheel_log[log_from[0]:]]
@@ -171,7 +184,7 @@ def dead_man(trials: int, domain_id: int) -> None:
     from iocs_agent import names, qos
 
     print(f'\n== dead man: bridge process SIGKILLed while its robot turns, the owner polls it every 10 ms, '
-          f'then deadman.stop_robot; {trials} trials per row [ms]')
+          f'then deadman.stop_robot; {trials} trials per row [ms]; load average {os.getloadavg()[0]:.1f}')
     env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
@@ -184,10 +197,7 @@ def dead_man(trials: int, domain_id: int) -> None:
             noticed, stopping, total = [], [], []
             for _ in range(trials):
                 robot = PtyRobot(generation)
-                proc = subprocess.Popen([sys.executable, '-m', 'epuck_bridge.node', '--ros-args', '-r',
-                                         f'__ns:={names.agent_namespace(0)}', '-p', f'device:={robot.device}',
-                                         '-p', f'generation:={generation}'],
-                                        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                proc = _bridge_process(robot.device, generation, 20.0, env)
                 try:
                     while robot.wheel_rates()[0] == 0.0:
                         pub.publish(msg)
@@ -207,9 +217,7 @@ def dead_man(trials: int, domain_id: int) -> None:
                     stopping.append(done - seen)
                     total.append(stopped - killed)
                 finally:
-                    if proc.poll() is None:
-                        proc.kill()
-                    proc.wait()
+                    _end(proc)
                     robot.close()
             print(f'{generation}  kill -> noticed {spread(noticed)}   stop_robot {spread(stopping)}   '
                   f'kill -> wheels stopped {spread(total)}')
