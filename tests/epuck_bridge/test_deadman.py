@@ -81,5 +81,6 @@ def test_a_robot_that_does_not_answer_is_reported():
         with pytest.raises(LinkError, match='cannot stop the robot on /dev/rfcomm_missing'):
             stop_robot('/dev/rfcomm_missing')
         assert main([robot.device]) == 1
+        assert main(['--help']) == 0 and main([]) == 2
     finally:
         robot.close()

@@ -51,8 +51,12 @@ def stop_robot(device: str, timeout: float = 0.3) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     devices = list(sys.argv[1:] if argv is None else argv)
+    usage = 'usage: python -m epuck_bridge.deadman DEVICE [DEVICE ...]'
+    if '-h' in devices or '--help' in devices:
+        print(f'{usage}\n\n{__doc__}')
+        return 0
     if not devices:
-        print('usage: python -m epuck_bridge.deadman DEVICE [DEVICE ...]', file=sys.stderr)
+        print(usage, file=sys.stderr)
         return 2
     failed = 0
     for device in devices:
