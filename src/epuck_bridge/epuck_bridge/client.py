@@ -318,13 +318,13 @@ class EpuckClient:
 
     def command(self, left: int, right: int, proximity: bool = False,
                 valid_until: float = math.inf) -> tuple[tuple[int, int], tuple[int, ...] | None]:
-        """One chain: set the wheel rates [steps/s], read the int16 step counters and, if asked, the
-        8 proximity readings. Returns (counters, proximity or None)."""
+        """One chain (:func:`protocol.command_chain`): read the int16 step counters and, if asked, the 8
+        proximity readings, then set the wheel rates [steps/s]. Returns (counters, proximity or None)."""
         reply = self.exchange(p.command_chain(left, right, proximity), valid_until)
         return p.parse_pair(reply[:4]), (p.parse_proximity(reply[4:20]) if proximity else None)
 
     def set_speed_and_get_steps(self, left: int, right: int) -> tuple[int, int]:
-        """One chain: set the wheel rates, then read the int16 step counters."""
+        """One chain: the int16 step counters, read before the wheel rates are set."""
         return self.command(left, right)[0]
 
     def get_steps(self) -> tuple[int, int]:
