@@ -129,8 +129,7 @@ def real_time(trials: int, command_rate: float, domain_id: int) -> None:
                 with tempfile.TemporaryFile() as log:
                     proc = _bridge_process(robot.device, generation, command_rate, env, log)
                     try:
-                        while pub.get_subscription_count() == 0 or not robot.received:
-                            time.sleep(0.05)
+                        _warm_up(robot, pub, Twist)
                         runs = [_trial(robot, pub, Twist, actions, generation) for _ in range(trials)]
                     finally:
                         _end(proc)
@@ -142,6 +141,16 @@ def real_time(trials: int, command_rate: float, domain_id: int) -> None:
     finally:
         driver.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def _warm_up(robot: PtyRobot, pub, twist_type) -> None:
+    """Until a command of ours has reached the robot: DDS matched both ways (the first messages after
+    a match can be lost), the bridge up."""
+    crawl = twist_type()
+    crawl.linear.x = 0.001  # 8 steps/s
+    while not any(rates == (8, 8) for _, rates in robot.speed_log):
+        pub.publish(crawl)
+        time.sleep(0.02)
 
 
 def _trial(robot: PtyRobot, pub, twist_type, actions, generation: str) -> FaultRun:
