@@ -18,12 +18,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from epuck_bridge.emulator import PtyRobot
 from epuck_bridge.kinematics import EpuckGeometry
+from epuck_bridge.proximity import readings_from_discs
 from iocs_agent import names, qos
 from iocs_agent.conversions import pose_to_msg
 from iocs_agent.scenario import load_scenario
@@ -55,13 +57,17 @@ class EmulatedRobotsNode(Node):
             raise ValueError('parameter scenario_file is not set')
         self.scenario = sc = load_scenario(path)
         generation = str(self.get_parameter('generation').value)
-        geometry = EpuckGeometry(axle_length=sc.robot.axle_length,
-                                 max_steps_per_second=1000 if generation == 'epuck1' else 1100)
+        geometry = EpuckGeometry.of(generation, axle_length=sc.robot.axle_length)
         seed = int(self.get_parameter('seed').value)
         poses = sc.initial.draw(sc.num_agents, seed=None if seed < 0 else seed, min_separation=2.0 * sc.body_radius)
         self.robots = [PtyRobot(generation, float(self.get_parameter('latency').value),
                                 float(self.get_parameter('drop_probability').value), tuple(pose), geometry, seed=i)
                        for i, pose in enumerate(poses)]
+        radius = sc.body_radius
+        for i, robot in enumerate(self.robots):  # its IR sensors see the other robots' bodies
+            others = [r for k, r in enumerate(self.robots) if k != i]
+            robot.set_proximity(lambda robot=robot, others=others: readings_from_discs(
+                robot.pose(), np.array([[*o.pose()[:2], radius] for o in others]).reshape(-1, 3)))
         devices_dir = str(self.get_parameter('devices_dir').value)
         if devices_dir:
             Path(devices_dir).mkdir(parents=True, exist_ok=True)

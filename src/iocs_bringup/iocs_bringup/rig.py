@@ -120,6 +120,7 @@ class RigOptions:
         view_port: start the live view on this port.
         camera: the vision node's settings (``iocs_vision.config.CameraConfig``), or None.
         hardware: the robots of the ``epuck`` backend (``epuck_bridge.config.Hardware``), or None.
+        emulated_generation: the e-puck generation the ``emulated`` backends emulate (``epuck1``/``epuck2``).
     """
 
     run_dir: Path
@@ -128,6 +129,7 @@ class RigOptions:
     view_port: int | None = None
     camera: Any = None
     hardware: Any = None
+    emulated_generation: str = 'epuck1'
 
 
 @dataclass(frozen=True)
@@ -238,7 +240,8 @@ def _build_emulated(b: _Builder, camera: bool = False) -> None:
     from epuck_bridge.emulated import device_link
 
     devices_dir = (b.options.run_dir / 'devices').resolve()
-    parameters = {'devices_dir': str(devices_dir), **b.seed_parameters()}
+    generation = b.options.emulated_generation
+    parameters = {'devices_dir': str(devices_dir), 'generation': generation, **b.seed_parameters()}
     if camera:
         parameters['pose_prefix'] = names.TRUTH_PREFIX
     b.add(ProcessSpec('robots', 'epuck_bridge.emulated', names.EMULATED_ROBOTS_NODE, parameters=parameters,
@@ -246,7 +249,8 @@ def _build_emulated(b: _Builder, camera: bool = False) -> None:
           publishes=tuple(names.truth_topic(i) for i in range(b.n)) if camera else _pose_topics(b.n))
     if camera:
         _add_rendered_camera(b)
-    _add_bridges(b, {i: str(device_link(devices_dir, i)) for i in range(b.n)}, {'command_rate': 50.0}, True)
+    _add_bridges(b, {i: str(device_link(devices_dir, i)) for i in range(b.n)},
+                 {'command_rate': 50.0, 'generation': generation}, True)
 
 
 def _build_epuck(b: _Builder) -> None:
@@ -254,8 +258,8 @@ def _build_epuck(b: _Builder) -> None:
     if hw is None:
         raise RigError('the epuck backend needs a hardware file (the robots and their devices)')
     devices = {r.agent: r.device for r in hw.robots}
-    _add_bridges(b, devices, {'command_rate': hw.command_rate, 'watchdog': hw.watchdog,
-                              'max_steps_per_second': hw.max_steps_per_second}, False)
+    _add_bridges(b, devices, {'command_rate': hw.command_rate, 'watchdog': hw.watchdog, 'generation': hw.generation},
+                 False)
     if b.options.camera is not None:
         _add_vision(b)
     else:
