@@ -132,6 +132,29 @@ def test_counters_that_jump_are_not_integrated():
     assert core.errors >= 1 and len(links) == 1
 
 
+def test_a_reply_read_late_is_not_a_jump():
+    """A bridge descheduled on a loaded machine reads a reply 0.3 s late while the wheels turn at full
+    speed: the counters moved far in little bridge time, but not more than the robot can turn."""
+    core, robot, clock, links = sim_core(latency=0.005)
+    core.set_command(0.12, 0.0, stamp=clock())
+    assert core.cycle().link_up
+    answered = core.client.command
+
+    def late(*args, **kwargs):
+        reply = answered(*args, **kwargs)
+        clock.advance(clock() + 0.3)  # the reply sat in the buffer while the bridge waited for the CPU
+        return reply
+    core.client.command = late
+    core.set_command(0.12, 0.0, stamp=clock())
+    assert core.cycle().link_up
+    core.client.command = answered
+    core.set_command(0.12, 0.0, stamp=clock())
+    result = core.cycle()
+    assert result.link_up and not result.recovered and core.errors == 0, core.last_error
+    truth = robot.emulator.travelled[0] / GEOMETRY.steps_per_metre
+    assert core.pose[0] == pytest.approx(truth, abs=0.01)  # integrated, not dropped as a jump
+
+
 def test_proximity_is_read_every_kth_exchange():
     core, robot, clock, _ = sim_core(proximity_every=3, latency=0.002)
     robot.set_proximity([0, 0, 0, 500, 0, 0, 0, 0])

@@ -34,8 +34,12 @@ def test_real_robot_path_converges_with_an_external_camera(tmp_path, domain_id):
     rclpy.init(context=context, domain_id=domain_id)
     camera = rclpy.create_node('test_camera', context=context)
     pubs = [camera.create_publisher(PoseStamped, names.pose_topic(i), 10) for i in range(4)]
-    camera.create_timer(0.02, lambda: [pub.publish(pose_to_msg(r.pose(), camera.get_clock().now().nanoseconds))
-                                       for pub, r in zip(pubs, robots, strict=True)])
+
+    def frame() -> None:  # one stamp per frame, as a camera gives
+        stamp = camera.get_clock().now().nanoseconds
+        for pub, r in zip(pubs, robots, strict=True):
+            pub.publish(pose_to_msg(r.pose(), stamp))
+    camera.create_timer(0.02, frame)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(camera)
     try:

@@ -89,6 +89,7 @@ class BridgeCore:
         self.pose = np.zeros(3)
         self._counters: tuple[int, int] | None = None
         self._read_at = math.nan
+        self._counters_asked_at = math.nan  # when the request of the last counters was about to be sent
         self._last_start = -math.inf
         self._retry_at = -math.inf
         self._delay = backoff[0]
@@ -176,7 +177,10 @@ class BridgeCore:
             dl = unwrap_steps(self._counters[0], counters[0])
             dr = unwrap_steps(self._counters[1], counters[1])
             elapsed = read_at - self._read_at
-            bound = (self.geometry.max_steps_per_second * _COUNTER_RATE_MARGIN * (elapsed + _COUNTER_TIME_MARGIN)
+            # The robot took the two samples after the last request was sent and before this reply was
+            # read: that window bounds how far the wheels can have turned, however late either reply was.
+            window = read_at - self._counters_asked_at
+            bound = (self.geometry.max_steps_per_second * _COUNTER_RATE_MARGIN * (window + _COUNTER_TIME_MARGIN)
                      + _COUNTER_STEP_MARGIN)
             if max(abs(dl), abs(dr)) > bound:
                 # A misread reply or a robot that rebooted: odometry starts again from the next reading.
@@ -188,6 +192,7 @@ class BridgeCore:
                 twist = steps_to_twist(dl / elapsed, dr / elapsed, self.geometry)
         self._counters = counters
         self._read_at = read_at
+        self._counters_asked_at = now
         self._exchanges += 1
         return CycleResult(True, client.written, self.pose.copy(), twist, client.last_round_trip,
                            stale=self._stale(now), connected=True, recovered=recovering, proximity=proximity)
