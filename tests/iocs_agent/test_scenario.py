@@ -197,8 +197,8 @@ def test_an_alias_bomb_under_a_known_key_is_refused_without_expanding(tree):
 def test_a_large_value_is_refused_by_size_and_never_echoed(tree):
     text = (tree / 'scenarios' / 'paper_static.yaml').read_text()
     message = refused(write(tree, text.replace('name: paper_static', 'name: ' + 'x' * 2_000_000)))
-    assert '(file): is larger than the limit of 1048576 bytes' in message
-    message = refused(write(tree, text.replace('agents: 4', 'agents: ' + 'y' * 500_000)))
+    assert '(file): is larger than the limit of 131072 bytes' in message
+    message = refused(write(tree, text.replace('agents: 4', 'agents: ' + 'y' * 100_000)))
     assert "agents: must be an integer, got 'yyyy" in message and len(message) < 200 + len(str(tree))
 
 
@@ -241,8 +241,8 @@ def test_includes_must_be_regular_files(tree):
     assert 'is a directory' in refused(path, 'gains=../gains')
     message = refused(path, 'gains=/dev/zero', include_root='/')
     assert 'gains: included file /dev/zero: is a character device, not a regular file' in message
-    (tree / 'gains' / 'huge.yaml').write_bytes(b'k_theta: 5\n' + b'#' * (1 << 20))
-    assert 'huge.yaml: is larger than the limit of 1048576 bytes' in refused(path, 'gains=../gains/huge.yaml')
+    (tree / 'gains' / 'huge.yaml').write_bytes(b'k_theta: 5\n' + b'#' * (1 << 17))
+    assert 'huge.yaml: is larger than the limit of 131072 bytes' in refused(path, 'gains=../gains/huge.yaml')
 
 
 def test_the_scenario_file_itself_must_be_a_regular_file(tree):

@@ -388,8 +388,18 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
         scale = rd.number(top.get('metres_per_pixel', 1.0), 'metres_per_pixel', positive=True)
     length_scale = scale if units == 'px' else 1.0
 
-    def length(value: Any, where: str, **kw: bool) -> float:
-        return float(px_to_m(rd.number(value, where, **kw), length_scale))
+    def metres(value: Any, where: str, positive: bool = False) -> FloatArray:
+        with np.errstate(over='ignore', under='ignore'):
+            out = px_to_m(value, length_scale)
+        if not np.all(np.isfinite(out)):
+            raise rd.fail(where, f'too large once converted to metres (metres_per_pixel {scale:g})')
+        if positive and np.any(out <= 0):
+            raise rd.fail(where, f'too small once converted to metres (metres_per_pixel {scale:g})')
+        return out
+
+    def length(value: Any, where: str, positive: bool = False, non_negative: bool = False) -> float:
+        number = rd.number(value, where, positive=positive, non_negative=non_negative)
+        return float(metres(number, where, positive=positive))
 
     def shown(metres: float) -> str:
         return f'{metres / length_scale:.6g} {units}'
@@ -426,7 +436,7 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
         ph = rd.section(item, where, 'phase')
         desired = rd.matrix(ph['desired'], f'{where}.desired', n, 2)
         start = rd.integer(ph['start_tick'], f'{where}.start_tick', maximum=MAX_RUN_TICKS)
-        phases.append(Phase(start, px_to_m(desired, length_scale)))
+        phases.append(Phase(start, metres(desired, f'{where}.desired')))
 
     try:
         formation = Formation(
@@ -485,7 +495,7 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
     def span(key: str, default: tuple[float, float], side: float) -> tuple[float, float]:
         if key not in ini:
             return default
-        low, high = (float(v) for v in px_to_m(rd.pair(ini[key], f'initial.{key}'), length_scale))
+        low, high = (float(v) for v in metres(rd.pair(ini[key], f'initial.{key}'), f'initial.{key}'))
         if low < -ARENA_TOLERANCE or high > side + ARENA_TOLERANCE:
             raise rd.fail(f'initial.{key}', f'[{shown(low)}, {shown(high)}] is not inside the arena '
                                             f'[0, {shown(side)}]')
@@ -498,7 +508,7 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
         poses = rd.matrix(ini['poses'], 'initial.poses', n, 3)
         for i, heading in enumerate(poses[:, 2]):
             rd.angle(heading, f'initial.poses[{i}][2]')
-        poses[:, :2] = px_to_m(poses[:, :2], length_scale)
+        poses[:, :2] = metres(poses[:, :2], 'initial.poses')
     initial = InitialConditions(
         seed=rd.integer(ini.get('seed', 0), 'initial.seed'),
         x_range=x_range,

@@ -27,7 +27,7 @@ import yaml
 from yaml.constructor import ConstructorError
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-MAX_BYTES = 1 << 20  # a scenario is about 2 kB; 1 MiB leaves room for long explicit pose lists
+MAX_BYTES = 128 * 1024  # a scenario is about 2 kB; PyYAML's pure-Python scanner needs ~5 us per byte
 MAX_DEPTH = 32  # a scenario nests 5 levels (phases[k].desired[i][j])
 MAX_ALIASES = 100
 MAX_NODES = 100_000  # scalars, lists and mappings after expanding aliases
