@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from iocs_agent import yamlsafe
 from iocs_agent.law import Strategy
 from iocs_agent.scenario import (
     ScenarioError,
@@ -106,7 +107,8 @@ def test_bad_scenarios_name_file_and_field(change, field, scenario_path):
 def test_malformed_yaml_is_refused(tmp_path):
     path = tmp_path / 'broken.yaml'
     path.write_text('name: [unclosed\n')
-    with pytest.raises(ScenarioError, match="broken.yaml: line 2, column 1: not valid YAML: expected ',' or ']'"):
+    expected = "broken.yaml: line 2, column 1: not valid YAML: (did not find )?expected ',' or ']'"  # libyaml or not
+    with pytest.raises(ScenarioError, match=expected):
         load_scenario(path)
     with pytest.raises(ScenarioError, match='cannot read'):
         load_scenario(tmp_path / 'absent.yaml')
@@ -171,10 +173,52 @@ def test_a_users_tree_laid_out_like_config_loads(tree):
 
 
 def test_deep_nesting_is_refused_before_python_recurses(tree):
+    # libyaml stops flow nesting itself at 1000 levels; the composer stops every kind at 32.
     path = write(tree, 'name: ' + '[' * 100_000 + '\n')
-    assert 'line 1, column 39: nested deeper than 32 levels' in refused(path)
+    assert re.search(r'line 1, column (39: nested deeper than 32 levels|1006: .*exceeded maximum nesting depth)',
+                     refused(path))
     path = write(tree, ''.join(' ' * i + f'k{i}:\n' for i in range(200)))
-    assert 'nested deeper than 32 levels' in refused(path)
+    assert 'line 32, column 32: nested deeper than 32 levels' in refused(path)
+    path = write(tree, 'name: ' + '[' * 40 + ']' * 40 + '\n')
+    assert 'line 1, column 38: nested deeper than 32 levels' in refused(path)
+
+
+SAMPLES = [  # (text, the error's position and message, or None: loads)
+    ('[' * 100_000, r'line 1, column (33: nested deeper than 32 levels|1001: .*exceeded maximum nesting depth)'),
+    ('- ' * 60_000, 'line 1, column 65: nested deeper than 32 levels'),
+    ('x: [' + '0, ' * 25_000 + ']', 'line 1, column 59996: more than 20000 values'),
+    ('\n'.join(['l0: &l0 [x, x, x, x, x, x, x, x, x]'] + [f'l{i}: &l{i} [' + ', '.join([f'*l{i - 1}'] * 9) + ']'
+                                                          for i in range(1, 9)]),
+     'line 5, column 5: more than 20000 values \\(aliases expanded\\)'),
+    ('&a [*a]', 'line 1, column 1: an alias refers to a collection that contains it'),
+    ('a: &a 1\nb: [' + ', '.join(['*a'] * 101) + ']', 'line 2, column 405: more than 100 aliases'),
+    ('a: 1\nb: 2\na: 3', "line 3, column 1: duplicate key 'a' \\(first at line 1\\)"),
+    ('b: &b {x: 1}\nd: {<<: *b, x: 3}', None),
+    ('é: \x07', 'line 1, column 4: character U\\+0007 is not allowed in YAML'),
+    ('x: a\udcffb', 'line 1, column 5: not UTF-8 text'),
+    ('x: ' + '1' * 5000, r'line 1, column 4: cannot read this int value \(Exceeds the limit \(4300 digits\)'),
+    ('x: 2001-13-45', r'line 1, column 4: cannot read this timestamp value \(month must be in 1..12\)'),
+    ('x: !!python/object/apply:os.system [ls]', 'line 1, column 4: could not determine a constructor'),
+    ('a: 1\n---\nb: 2', 'line 2, column 1: but found another document'),
+    ('x: [1e-9, 2E5, -3e+2, .5e3, 1_0e1, 1.0e-6, e5, 0x1e5]', None),
+]
+
+
+@pytest.mark.parametrize('loader', [yamlsafe.BoundedLoader, yamlsafe.PythonBoundedLoader],
+                         ids=['libyaml' if yamlsafe.CParser else 'python', 'python'])
+@pytest.mark.parametrize(('text', 'error'), SAMPLES, ids=range(len(SAMPLES)))
+def test_both_event_sources_apply_the_limits(loader, text, error):
+    if error is None:
+        data = yamlsafe.load(text, loader=loader)
+        if 'x' in data:
+            assert data['x'] == [1e-9, 2e5, -300.0, 500.0, 100.0, 1e-6, 'e5', 0x1e5]
+        else:
+            assert data == {'b': {'x': 1}, 'd': {'x': 3}}
+        return
+    with pytest.raises(yamlsafe.YamlError) as info:
+        yamlsafe.load(text, loader=loader)
+    assert re.match(error, str(info.value)), str(info.value)
+    assert '\n' not in str(info.value) and len(str(info.value)) < 200
 
 
 def test_an_alias_bomb_under_a_known_key_is_refused_without_expanding(tree):
@@ -182,7 +226,7 @@ def test_an_alias_bomb_under_a_known_key_is_refused_without_expanding(tree):
     lines += [f'l{i}: &l{i} [' + ', '.join([f'*l{i - 1}'] * 9) + ']' for i in range(1, 9)]
     text = (tree / 'scenarios' / 'paper_static.yaml').read_text()
     path = write(tree, '\n'.join(lines) + '\n' + text.replace('description: Paper', 'description: *l8\nx: Paper'))
-    assert 'more than 100000 values (aliases expanded)' in refused(path)
+    assert 'more than 20000 values (aliases expanded)' in refused(path)
     # Within the limits, the expanded value (4 levels, 16k values) is quoted briefly, not expanded.
     levels = ['&l0 [x, x, x, x, x, x, x, x, x]']
     levels += [f'&l{i} [' + ', '.join([f'*l{i - 1}'] * 9) + ']' for i in range(1, 4)]
@@ -267,7 +311,7 @@ def test_includes_stay_in_the_config_tree_and_never_echo_content(tree, tmp_path)
     assert 'gains: a key that is not a name (allowed: k_omega' in message and 'TOPSECRET' not in message
     secret.write_text('k_theta: *TOPSECRET\n')
     message = refused(path, f'gains={secret}', include_root=tmp_path)
-    assert 'line 1, column 10: found undefined alias …' in message and 'TOPSECRET' not in message
+    assert re.search('line 1, column 10: found undefined alias( …)?$', message) and 'TOPSECRET' not in message
     (tree / 'gains' / 'link.yaml').symlink_to(secret)
     assert 'outside the config tree' in refused(path, 'gains=../gains/link.yaml')
     # The repository's own config/ may be included from anywhere (tests and users point at it).
@@ -288,11 +332,11 @@ def test_overrides_are_bounded_and_named(scenario_path):
     path = str(scenario_path)
     with pytest.raises(ScenarioError, match=r"--set 'a.b.c=1': an override must look like section.key=value"):
         load_scenario(scenario_path, ['a.b.c=1'])
-    with pytest.raises(ScenarioError, match=r'--set control.dt: value: line 1, column 3: not valid YAML'):
+    with pytest.raises(ScenarioError, match=r'--set control.dt: value: line \d, column \d: not valid YAML'):
         load_scenario(scenario_path, ['control.dt=[1'])
     with pytest.raises(ScenarioError) as info:
         load_scenario(scenario_path, ['control.dt=' + '[' * 50_000])
-    assert str(info.value).startswith(f'{path}: --set control.dt: value: line 1, column 33: nested deeper')
+    assert re.match(f'{re.escape(path)}: --set control.dt: value: line 1, column (33|1001): .*nest', str(info.value))
     with pytest.raises(ScenarioError, match='gains is not a section here'):
         load_scenario(scenario_path, ['gains.k_p=1'])
 

@@ -1,13 +1,14 @@
 """Bounded, strict YAML for configuration files (pure, no ROS).
 
 One loader for every scenario text: files, included files, ``--set`` values and recorded copies.
-On top of ``yaml.SafeLoader`` it
+It composes and constructs like ``yaml.SafeLoader`` (on libyaml's parser when PyYAML has it) and
 
 * reads only regular files, at most :data:`MAX_BYTES` (a FIFO, device or directory is refused before
   it is opened, so nothing can block or read forever);
-* refuses nesting deeper than :data:`MAX_DEPTH` while composing (before Python's recursion limit can
-  be reached), more than :data:`MAX_ALIASES` aliases, a structure larger than :data:`MAX_NODES` values
-  once aliases are expanded (the "billion laughs"), and aliases that contain themselves;
+* refuses nesting deeper than :data:`MAX_DEPTH` while scanning and composing (before Python's
+  recursion limit can be reached), more than :data:`MAX_ALIASES` aliases, more than :data:`MAX_NODES`
+  values as written or once aliases are expanded (the "billion laughs"), and aliases that contain
+  themselves; with :data:`MAX_BYTES`, this bounds the time any text takes (well under 2 s);
 * refuses duplicate keys in a mapping (naming the key and both lines);
 * reads ``1e-9``, ``2E5``, ``-3e+2`` as numbers (YAML 1.1, which PyYAML follows, needs a dot);
 * turns every problem into :class:`YamlError`: one line, a position, and no value longer than
@@ -24,13 +25,23 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from yaml.constructor import ConstructorError
+from yaml.composer import Composer
+from yaml.constructor import ConstructorError, SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
+from yaml.parser import Parser
+from yaml.reader import Reader
+from yaml.resolver import Resolver
+from yaml.scanner import Scanner
 
-MAX_BYTES = 128 * 1024  # a scenario is about 2 kB; PyYAML's pure-Python scanner needs ~5 us per byte
+try:
+    from yaml.cyaml import CParser
+except ImportError:  # pragma: no cover - PyYAML built without libyaml
+    CParser = None
+
+MAX_BYTES = 128 * 1024  # a scenario is about 2 kB
 MAX_DEPTH = 32  # a scenario nests 5 levels (phases[k].desired[i][j])
 MAX_ALIASES = 100
-MAX_NODES = 100_000  # scalars, lists and mappings after expanding aliases
+MAX_NODES = 20_000  # scalars, lists and mappings, as written and after expanding aliases
 
 _MERGE_TAG = 'tag:yaml.org,2002:merge'
 _VALUE_TAG = 'tag:yaml.org,2002:value'
@@ -134,25 +145,21 @@ def decode(data: bytes) -> str:
                         f'not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})') from None
 
 
-class BoundedLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` with the limits and checks of this module (one instance per document)."""
+class _Limits(Composer, SafeConstructor, Resolver):
+    """The limits and checks of this module on top of an event source (one instance per document)."""
 
     max_depth = MAX_DEPTH
     max_aliases = MAX_ALIASES
     max_nodes = MAX_NODES
 
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
+    def __init__(self) -> None:
+        Composer.__init__(self)
+        SafeConstructor.__init__(self)
+        Resolver.__init__(self)
         self._depth = 0
         self._aliases = 0
+        self._nodes = 0
         self._checked: set[int] = set()
-
-    def fetch_flow_collection_start(self, token_class: type) -> None:
-        # In the scanner: with thousands of '[' on one line, PyYAML's simple-key bookkeeping is
-        # quadratic long before the composer sees the depth.
-        if self.flow_level >= self.max_depth:
-            raise LimitError(None, None, f'nested deeper than {self.max_depth} levels', self.get_mark())
-        super().fetch_flow_collection_start(token_class)
 
     def compose_node(self, parent: Node | None, index: Any) -> Node:
         event = self.peek_event()
@@ -162,7 +169,10 @@ class BoundedLoader(yaml.SafeLoader):
                 raise LimitError(None, None, f'more than {self.max_aliases} aliases', event.start_mark)
             return super().compose_node(parent, index)
         self._depth += 1
+        self._nodes += 1
         try:
+            if self._nodes > self.max_nodes:
+                raise LimitError(None, None, f'more than {self.max_nodes} values', event.start_mark)
             if self._depth > self.max_depth:
                 raise LimitError(None, None, f'nested deeper than {self.max_depth} levels', event.start_mark)
             return super().compose_node(parent, index)
@@ -202,11 +212,41 @@ class BoundedLoader(yaml.SafeLoader):
                                    f'({one_line(str(exc), 80)})', node.start_mark) from None
 
 
+class PythonBoundedLoader(_Limits, Reader, Scanner, Parser):
+    """The limits on PyYAML's pure-Python reader, scanner and parser."""
+
+    def __init__(self, stream: str) -> None:
+        Reader.__init__(self, stream)
+        Scanner.__init__(self)
+        Parser.__init__(self)
+        _Limits.__init__(self)
+
+    def fetch_flow_collection_start(self, token_class: type) -> None:
+        # In the scanner: with thousands of '[' on one line, PyYAML's simple-key bookkeeping is
+        # quadratic long before the composer sees the depth.
+        if self.flow_level >= self.max_depth:
+            raise LimitError(None, None, f'nested deeper than {self.max_depth} levels', self.get_mark())
+        super().fetch_flow_collection_start(token_class)
+
+
+if CParser is not None:
+
+    class BoundedLoader(_Limits, CParser):
+        """The limits on libyaml's scanner and parser (about 8 times faster than PyYAML's own)."""
+
+        def __init__(self, stream: str) -> None:
+            CParser.__init__(self, stream)
+            _Limits.__init__(self)
+
+else:  # pragma: no cover - PyYAML without libyaml
+    BoundedLoader = PythonBoundedLoader
+
+
 class BoundedDumper(yaml.SafeDumper):
     """``yaml.SafeDumper`` that quotes strings :class:`BoundedLoader` would read as numbers (``'1e5'``)."""
 
 
-for _cls in (BoundedLoader, BoundedDumper):
+for _cls in (_Limits, BoundedDumper):
     _cls.add_implicit_resolver('tag:yaml.org,2002:float', _EXPONENT_FLOAT, list('-+0123456789.'))
 
 
@@ -247,8 +287,8 @@ def _measure(root: Node, max_depth: int, max_nodes: int) -> None:
     visit(root, 1)
 
 
-def load(text: str | bytes, limit: int = MAX_BYTES) -> Any:
-    """The one YAML document of ``text`` (``None`` when empty), read with :class:`BoundedLoader`.
+def load(text: str | bytes, limit: int = MAX_BYTES, loader: type = BoundedLoader) -> Any:
+    """The one YAML document of ``text`` (``None`` when empty), read with ``loader``.
 
     Raises:
         YamlError: too long, not UTF-8, not valid YAML, or beyond the limits of this module.
@@ -258,10 +298,19 @@ def load(text: str | bytes, limit: int = MAX_BYTES) -> Any:
     if isinstance(text, bytes):
         text = decode(text)
     try:
-        return yaml.load(text, Loader=BoundedLoader)  # noqa: S506 - a SafeLoader subclass
+        text.encode('utf-8')
+    except UnicodeEncodeError as exc:  # a lone surrogate: an undecodable byte of a command-line argument
+        line = text.count('\n', 0, exc.start) + 1
+        raise YamlError(f'line {line}, column {exc.start - (text.rfind(chr(10), 0, exc.start) + 1) + 1}',
+                        'not UTF-8 text') from None
+    try:
+        return yaml.load(text, Loader=loader)  # noqa: S506 - a SafeConstructor, no Python objects
     except yaml.reader.ReaderError as exc:
-        line = text.count('\n', 0, exc.position) + 1
-        column = exc.position - (text.rfind('\n', 0, exc.position) + 1) + 1
+        # PyYAML counts characters, libyaml bytes of the UTF-8 text.
+        before = text[: exc.position] if loader is PythonBoundedLoader else \
+            text.encode('utf-8')[: exc.position].decode('utf-8', 'replace')
+        line = before.count('\n') + 1
+        column = len(before) - (before.rfind('\n') + 1) + 1
         raise YamlError(f'line {line}, column {column}',
                         f'character U+{exc.character:04X} is not allowed in YAML') from None
     except yaml.MarkedYAMLError as exc:
