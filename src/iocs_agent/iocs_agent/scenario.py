@@ -572,7 +572,7 @@ def _refuse_implausible(rd: _Reader, sc: Scenario, shown: Any) -> None:
         gaps = np.linalg.norm(desired[:, None, :] - desired[None, :, :], axis=-1)
         gaps[np.tril_indices(sc.num_agents)] = np.inf
         if np.any(gaps < min_gap):
-            i, j = (int(v) for v in np.unravel_index(np.argmin(gaps), gaps.shape))
+            i, j = (int(v) for v in np.argwhere(gaps < min_gap)[0])
             raise rd.fail(where, f'agents {i} and {j} are {shown(gaps[i, j])} apart, {why}')
         if run.mode == 'free' and phase.start_tick * dt >= run.wall_timeout:
             raise rd.fail(f'phases[{k}].start_tick', f'starts at {phase.start_tick * dt:g} s, after run.wall_timeout '
