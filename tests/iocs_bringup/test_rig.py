@@ -102,7 +102,7 @@ def test_emulated_robots_seen_through_the_camera_are_the_whole_hardware_path():
 def test_a_run_beyond_what_localhost_discovery_matches_is_refused():
     backend = backend_for('sim')
     n = 29  # + referee + sim + recorder + the orchestrator's monitor = 33
-    desired = ', '.join(f'[{10 * k}, 10]' for k in range(n))
+    desired = ', '.join(f'[{40 + 60 * (k % 10)}, {60 + 120 * (k // 10)}]' for k in range(n))
     sc = scenario_of(backend, extra=(f'agents={n}', f'phases=[{{start_tick: 0, desired: [{desired}]}}]'))
     with pytest.raises(RigError, match='at most 32'):
         rig_for(sc, backend, RigOptions(RUN))

@@ -34,7 +34,11 @@ def resolve_scenario(name: str) -> Path:
         ScenarioError: neither exists; the message lists the known names and the closest ones.
     """
     path = Path(name)
-    if path.exists():
+    try:
+        exists = path.exists()
+    except OSError as exc:  # e.g. a name longer than the file system allows
+        raise ScenarioError(f'{name[:80]}...: {exc.strerror}') from None
+    if exists:
         return path
     folder = config_dir() / 'scenarios'
     candidate = folder / f'{name}.yaml'

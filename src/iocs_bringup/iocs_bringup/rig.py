@@ -28,16 +28,16 @@ from typing import Any
 
 from iocs_agent import names
 from iocs_agent.names import full_node_name
-from iocs_agent.scenario import Scenario
+from iocs_agent.scenario import SHIPPED_CONFIG, Scenario
 
 # LOCALHOST discovery of the Fast DDS in the wheels matches at most this many participants.
 LOCALHOST_PARTICIPANT_LIMIT = 32
 
 
 def config_dir() -> Path:
-    """``$IOCS_CONFIG_DIR``, else the repository's ``config/`` (this file is src/iocs_bringup/iocs_bringup/)."""
+    """``$IOCS_CONFIG_DIR``, else the repository's ``config/`` (:data:`iocs_agent.scenario.SHIPPED_CONFIG`)."""
     env = os.environ.get('IOCS_CONFIG_DIR')
-    return Path(env) if env else Path(__file__).resolve().parents[3] / 'config'
+    return Path(env) if env else SHIPPED_CONFIG
 
 
 class RigError(ValueError):
