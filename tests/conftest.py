@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from iocs_bringup.processes import claim_domain
+from iocs_bringup.processes import reserve_domain
 
 # Before anything imports rclpy: localhost-only discovery and a domain of this test session that no
-# other process on the machine uses (claimed for the whole session, see iocs_bringup.processes).
+# other process on the machine uses (reserved for the whole session, see iocs_bringup.processes).
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-_SESSION_DOMAIN = claim_domain()
+_SESSION_DOMAIN = reserve_domain()
 os.environ['ROS_DOMAIN_ID'] = str(_SESSION_DOMAIN.domain_id)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -32,14 +32,14 @@ def scenario_path() -> Path:
 @pytest.fixture
 def domain_id() -> Iterator[int]:
     """A ROS_DOMAIN_ID for one test's processes that nothing else on the machine uses."""
-    with claim_domain() as claim:
+    with reserve_domain() as claim:
         yield claim.domain_id
 
 
 @pytest.fixture
 def second_domain_id() -> Iterator[int]:
     """Another free ROS_DOMAIN_ID, for tests that run two systems."""
-    with claim_domain() as claim:
+    with reserve_domain() as claim:
         yield claim.domain_id
 
 

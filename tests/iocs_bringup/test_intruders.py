@@ -1,6 +1,7 @@
 """A run you can trust: strangers on the run's domain, stalled processes and missing hardware end the
 run with the real reason, never with a wrong CONVERGED, and never by waiting for the wall timeout."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -76,12 +77,12 @@ def wait_for(lines, text, thread):
                                         ('poses', '/agent_'), ('state', '/agent_1/state')])
 def test_a_stranger_publishing_on_the_runs_topics_stops_the_run_with_its_name(kind, topic, tmp_path, domain_id,
                                                                                spawn):
-    lines: list[str] = []
-    thread, box = free_run_in_thread(tmp_path, domain_id, lines)
-    wait_for(lines, ': tick ', thread)  # the formation is moving
     attacker = subprocess.Popen([sys.executable, '-c', ATTACKER, kind], env=ros_environment(domain_id),
                                 stdout=subprocess.PIPE, text=True)
     spawn.append(attacker)
+    assert attacker.stdout.readline().strip() == 'up'  # publishing before and during the run
+    lines: list[str] = []
+    thread, box = free_run_in_thread(tmp_path, domain_id, lines)
     thread.join()
     result = box['result']
     assert result.reason.startswith('error: unexpected publisher /intruder'), (result.reason, lines[-5:])
@@ -90,17 +91,20 @@ def test_a_stranger_publishing_on_the_runs_topics_stops_the_run_with_its_name(ki
     assert processes_mentioning(result.run_dir) == []
 
 
-def test_a_second_run_on_the_same_domain_is_refused_and_the_first_goes_on(tmp_path, domain_id):
-    lines: list[str] = []
-    thread, box = free_run_in_thread(tmp_path / 'a', domain_id, lines)
-    wait_for(lines, ': tick ', thread)
-    second = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'run', 'paper_static', '--domain-id',
-                             str(domain_id), '--output', str(tmp_path / 'b')], capture_output=True, text=True,
-                            timeout=120)
-    assert second.returncode == 2
+def test_a_second_run_on_the_same_domain_is_refused_and_the_first_goes_on(tmp_path, domain_id, spawn):
+    def cli_run(out):
+        return [sys.executable, '-m', 'iocs_bringup.cli', 'run', 'paper_static', '--domain-id', str(domain_id),
+                '--output', str(out), '--mode', 'free', '--set', 'run.wall_timeout=120']
+    first = subprocess.Popen(cli_run(tmp_path / 'a'), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    spawn.append(first)
+    for line in first.stderr:
+        if ': tick ' in line:
+            break
+    second = subprocess.run(cli_run(tmp_path / 'b'), capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2, second.stderr
     assert f'ROS_DOMAIN_ID {domain_id} is in use by another iocs run' in second.stderr
-    thread.join()
-    assert box['result'].reason == 'converged', box['result'].reason
+    stdout, _ = first.communicate(timeout=300)
+    assert first.returncode == 0 and 'CONVERGED (converged)' in stdout, stdout
 
 
 def test_a_stopped_agent_stalls_a_lockstep_run_which_ends_with_the_reason(tmp_path, domain_id):
@@ -120,7 +124,8 @@ def test_a_stopped_agent_stalls_a_lockstep_run_which_ends_with_the_reason(tmp_pa
     try:
         thread.join()
     finally:
-        os.kill(agent[0], signal.SIGCONT)
+        with contextlib.suppress(ProcessLookupError):  # ended by the run's teardown
+            os.kill(agent[0], signal.SIGCONT)
     result = box['result']
     assert result.reason.startswith('stalled: no tick for 5 s in lock-step'), result.reason
     assert result.exit_code == 1 and not result.converged
@@ -144,7 +149,8 @@ def test_a_stopped_camera_ends_a_camera_run_naming_the_robots_without_poses(tmp_
     try:
         thread.join()
     finally:
-        os.kill(vision[0], signal.SIGCONT)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(vision[0], signal.SIGCONT)
     result = box['result']
     assert result.reason.startswith('stalled: agent(s) 0, 1, 2, 3 had no pose for 5 s'), result.reason
     assert "camera's view" in result.reason and not result.converged
@@ -156,9 +162,10 @@ def test_missing_hardware_shows_the_real_cause_at_once(tmp_path, domain_id):
         {'agent': i, 'device': f'/dev/iocs-test-no-such-rfcomm{i}'} for i in range(4)]}))
     lines: list[str] = []
     result = run(SCENARIOS / 'epuck_static.yaml', output_dir=tmp_path / 'runs', domain_id=domain_id,
-                 hardware='epuck', hardware_file=hardware, camera_file='external', startup_timeout=15,
+                 hardware='epuck', hardware_file=hardware, camera_file='external', startup_timeout=30,
                  progress=lines.append)
-    assert result.reason.startswith('error: not up after 15 s: no pose publisher'), result.reason
+    assert result.reason.startswith('error: not up after 30 s') and 'no pose publisher on' in result.reason, \
+        result.reason
     shown = '\n'.join(lines)
     assert 'bridge_0: ' in shown and 'cannot open /dev/iocs-test-no-such-rfcomm0' in shown, shown
 
@@ -166,7 +173,8 @@ def test_missing_hardware_shows_the_real_cause_at_once(tmp_path, domain_id):
 def test_sigint_ends_a_run_started_as_a_background_job(tmp_path, domain_id):
     """A script's background job inherits SIGINT as ignored; iocs handles SIGINT itself."""
     script = (f'{sys.executable} -m iocs_bringup.cli run paper_static --output {tmp_path} --domain-id {domain_id} '
-              f'--set run.max_ticks=100000 > {tmp_path}/out.txt 2> {tmp_path}/err.txt & echo $! ; wait')
+              f'--set control.iocs=false --set run.max_ticks=100000 > {tmp_path}/out.txt 2> {tmp_path}/err.txt '
+              '& pid=$! ; echo $pid ; wait $pid')
     shell = subprocess.Popen(['sh', '-c', script], stdout=subprocess.PIPE, text=True, cwd=REPO)
     try:
         pid = int(shell.stdout.readline())

@@ -11,6 +11,7 @@ from iocs_bringup.processes import (
     claim_domain,
     domain_has_participants,
     participant_ports,
+    reserve_domain,
     ros_environment,
     scoped_environment,
 )
@@ -42,7 +43,7 @@ def test_a_domain_claimed_by_another_process_is_refused_by_number():
     holder = subprocess.Popen([sys.executable, '-c', code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == 'claimed'
-        with pytest.raises(DomainError, match=f'another iocs run on this machine \\(pid {holder.pid}\\)'):
+        with pytest.raises(DomainError, match=f'another iocs (run|process) on this machine \\(pid {holder.pid}\\)'):
             claim_domain(d)
         with pytest.raises(DomainError, match='no free'):
             claim_domain(candidates=[d])
@@ -100,3 +101,25 @@ def test_the_ports_of_every_domain_are_real_ports():
     for d in (0, 1, 231, 232):
         ports = participant_ports(d)
         assert len(ports) >= 60 and ports[-1] <= 65535
+
+
+def test_a_reserved_domain_takes_one_run_at_a_time():
+    """A test reserves a domain for the runs it starts: each run may use it, but never two at once."""
+    with reserve_domain() as reserved:
+        d = reserved.domain_id
+        with pytest.raises(DomainError, match='no free'):
+            claim_domain(candidates=[d])  # not handed out to anyone else
+        with claim_domain(d) as first:
+            assert first.domain_id == d
+            with pytest.raises(DomainError, match='another iocs run'):
+                claim_domain(d)
+        with claim_domain(d):  # the first run is over: the next may start
+            pass
+    code = ('import sys\nfrom iocs_bringup.processes import DomainError, claim_domain\n'
+            'try:\n    claim_domain(int(sys.argv[1]))\nexcept DomainError as e:\n    print(e)\n    sys.exit(3)\n')
+    with reserve_domain() as reserved, claim_domain(reserved.domain_id):
+        child = subprocess.run([sys.executable, '-c', code, str(reserved.domain_id)], capture_output=True, text=True)
+        assert child.returncode == 3 and 'another iocs run' in child.stdout  # a child's run while ours runs
+    with reserve_domain() as reserved:
+        child = subprocess.run([sys.executable, '-c', code, str(reserved.domain_id)], capture_output=True, text=True)
+        assert child.returncode == 0, child.stdout  # a child may run on the domain its parent reserved

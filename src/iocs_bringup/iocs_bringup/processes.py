@@ -63,21 +63,32 @@ def _lock_dir() -> Path:
 class DomainClaim:
     """A ROS domain held by this process until :meth:`release` (or the process's end).
 
+    Two locks per domain: the *reservation* (``<d>.lock``), which a process may take for its children
+    (a test reserves a domain and starts ``iocs run --domain-id d``), and the *run* lock
+    (``<d>.run.lock``), which only the one run on the domain holds.
+
     Attributes:
         domain_id: the domain.
         had_participants: DDS participants already held ports of this domain when it was claimed
             (only possible for a domain asked for by number).
     """
 
-    def __init__(self, domain_id: int, fd: int | None, had_participants: bool = False) -> None:
+    def __init__(self, domain_id: int, fds: list[int], had_participants: bool = False) -> None:
         self.domain_id = domain_id
         self.had_participants = had_participants
-        self._fd = fd
+        self._fds = fds
 
     def release(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = []
+
+    def _keep_first(self) -> DomainClaim:
+        """Keep only the reservation (the run lock, taken to check the domain was free, is let go)."""
+        for fd in self._fds[1:]:
+            os.close(fd)
+        self._fds = self._fds[:1]
+        return self
 
     def __enter__(self) -> DomainClaim:
         return self
@@ -86,9 +97,9 @@ class DomainClaim:
         self.release()
 
 
-def _try_claim(domain_id: int) -> tuple[int | None, int | None]:
-    """``(fd, None)`` when this call took the domain's lock, else ``(None, pid of the holder)``."""
-    fd = os.open(_lock_dir() / f'{domain_id}.lock', os.O_RDWR | os.O_CREAT, 0o600)
+def _try_lock(name: str) -> tuple[int | None, int | None]:
+    """``(fd, None)`` when this call took the lock file ``name``, else ``(None, pid of the holder)``."""
+    fd = os.open(_lock_dir() / name, os.O_RDWR | os.O_CREAT, 0o600)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -115,37 +126,60 @@ def _self_and_ancestors() -> set[int]:
     return out
 
 
-def claim_domain(domain_id: int | None = None, candidates: Iterable[int] | None = None) -> DomainClaim:
-    """Claim ``domain_id``, or a free domain among ``candidates`` (default 1..232, in random order).
-
-    A domain asked for by number is refused only when another iocs process claimed it (a claim of
-    this process or of one of its parents, e.g. a test that reserved it for a run, is fine); DDS
-    participants already on it are reported in :attr:`DomainClaim.had_participants` (the caller may
-    have started its own nodes there). A domain picked here has neither.
-
-    Raises:
-        DomainError: the asked domain is out of range or claimed by another process, or no
-            candidate is free.
-    """
-    if domain_id is not None:
-        if not 0 <= domain_id <= MAX_DOMAIN_ID:
-            raise DomainError(f'ROS_DOMAIN_ID must be in 0..{MAX_DOMAIN_ID}, got {domain_id}')
-        fd, holder = _try_claim(domain_id)
-        if fd is None and holder not in _self_and_ancestors():
-            raise DomainError(f'ROS_DOMAIN_ID {domain_id} is in use by another iocs run on this machine '
-                              f'(pid {holder}); leave --domain-id out to get a free one')
-        return DomainClaim(domain_id, fd, domain_has_participants(domain_id))
+def _free_candidate(candidates: Iterable[int] | None, locks: tuple[str, ...]) -> DomainClaim:
     pool = list(range(1, MAX_DOMAIN_ID + 1) if candidates is None else candidates)
     random.Random(os.getpid() ^ time.monotonic_ns()).shuffle(pool)
     for candidate in pool:
-        fd, _holder = _try_claim(candidate)
-        if fd is None:
-            continue
-        if domain_has_participants(candidate):
+        fds = []
+        for pattern in locks:
+            fd, _holder = _try_lock(pattern.format(candidate))
+            if fd is None:
+                break
+            fds.append(fd)
+        if len(fds) == len(locks) and not domain_has_participants(candidate):
+            return DomainClaim(candidate, fds)
+        for fd in fds:
             os.close(fd)
-            continue
-        return DomainClaim(candidate, fd)
     raise DomainError('no free ROS_DOMAIN_ID: every candidate has DDS participants or is claimed')
+
+
+def reserve_domain(candidates: Iterable[int] | None = None) -> DomainClaim:
+    """Reserve a free domain for runs this process or its children start with that domain's number
+    (tests do this); no other process is given it while the reservation is held."""
+    return _free_candidate(candidates, ('{}.lock', '{}.run.lock'))._keep_first()
+
+
+def claim_domain(domain_id: int | None = None, candidates: Iterable[int] | None = None) -> DomainClaim:
+    """Claim ``domain_id`` for a run, or a free domain among ``candidates`` (default 1..232, random order).
+
+    A domain asked for by number is refused when another iocs run holds it, or when another process
+    reserved it (a reservation of this process or of one of its parents, e.g. a test that reserved it
+    for this run, is fine); DDS participants already on it are reported in
+    :attr:`DomainClaim.had_participants` (the caller may have started its own nodes there). A domain
+    picked here has none of these.
+
+    Raises:
+        DomainError: the asked domain is out of range or in use, or no candidate is free.
+    """
+    if domain_id is None:
+        return _free_candidate(candidates, ('{}.lock', '{}.run.lock'))
+    if not 0 <= domain_id <= MAX_DOMAIN_ID:
+        raise DomainError(f'ROS_DOMAIN_ID must be in 0..{MAX_DOMAIN_ID}, got {domain_id}')
+    fds = []
+    reservation, holder = _try_lock(f'{domain_id}.lock')
+    if reservation is None and holder not in _self_and_ancestors():
+        raise DomainError(f'ROS_DOMAIN_ID {domain_id} is in use by another iocs process on this machine '
+                          f'(pid {holder}); leave --domain-id out to get a free one')
+    if reservation is not None:
+        fds.append(reservation)
+    own, holder = _try_lock(f'{domain_id}.run.lock')
+    if own is None:
+        for fd in fds:
+            os.close(fd)
+        raise DomainError(f'ROS_DOMAIN_ID {domain_id} is in use by another iocs run on this machine '
+                          f'(pid {holder}); leave --domain-id out to get a free one')
+    fds.append(own)
+    return DomainClaim(domain_id, fds, domain_has_participants(domain_id))
 
 
 def ros_environment(domain_id: int, discovery_range: str = 'LOCALHOST',
