@@ -3,10 +3,17 @@
 A complete bag (``metadata.yaml`` present) is read with rosbags' AnyReader. A bag whose recorder
 was killed has no metadata and no MCAP summary: its complete chunks are read with the ``mcap``
 package's stream reader, and :attr:`BagContents.note` says what was recovered.
+
+Arrays are sized by what was really recorded, never by a stamp's value: a message whose stamp (or
+tick) lies more than ``OUTLIER_MARGIN_S`` beyond the last tick the recording reached is dropped and
+counted (:attr:`RunData.dropped`, :attr:`RunData.notes`). The last tick reached is the number of
+ticks published in a lock-step bag (one ``/clock`` and one pose per agent each tick) and the tick of
+the newest receive time in a free-running one (stamps and receive times are both wall time there).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,12 +25,21 @@ from numpy.typing import NDArray
 from iocs_agent.conversions import msg_to_formation, stamp_to_ns
 from iocs_agent.formation import Formation
 from iocs_agent.geometry import quaternion_to_yaw
-from iocs_agent.names import CLOCK_TOPIC, GOAL_TOPIC, SCENARIO_TOPIC, parse_agent_topic, parse_truth_topic
+from iocs_agent.names import (
+    CLOCK_TOPIC,
+    GOAL_TOPIC,
+    SCENARIO_TOPIC,
+    parse_agent_topic,
+    parse_truth_topic,
+    pose_topic,
+)
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, ScenarioError, scenario_from_yaml
 from iocs_bringup.bag import BagError, iocs_typestore
 
 FloatArray = NDArray[np.float64]
+
+OUTLIER_MARGIN_S = 1.0  # s: how far beyond the recording's last tick a stamp may lie and still count
 
 
 @dataclass(frozen=True)
@@ -147,6 +163,8 @@ class RunData:
         command_receive_ns: (T, N) receive time of that command, -1 if missing.
         truth: (T, N, 3) the simulator's true poses (``/sim/truth/agent_<i>/pose``, runs through
             the rendered camera), headings wrapped; None when not recorded.
+        dropped: messages left out because their tick lay beyond the recording (``pose``,
+            ``state``, ``truth``); notes: what the reader left out, in words.
     """
 
     contents: BagContents
@@ -164,6 +182,8 @@ class RunData:
     command_receive_ns: NDArray[np.int64]
     pose_stamp_ns: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
     truth: FloatArray | None = None
+    dropped: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
     @property
     def num_agents(self) -> int:
@@ -201,6 +221,11 @@ def extract_run(contents: BagContents) -> RunData:
     def tick_of(stamp: Any) -> int:
         return tick_of_stamp(stamp_to_ns(stamp), t0, dt)
 
+    lockstep = CLOCK_TOPIC in contents.topics or (scenario is not None and scenario.run.mode == 'lockstep')
+    reached = last_tick_reached(contents, n, t0, dt, lockstep)
+    limit = reached + int(math.ceil(OUTLIER_MARGIN_S / dt))
+    beyond: dict[str, list[int]] = {'pose': [], 'state': [], 'truth': []}  # ticks of dropped messages
+
     poses: dict[tuple[int, int], tuple[FloatArray, int, int]] = {}
     states: dict[tuple[int, int], Any] = {}
     commands: dict[int, list[tuple[int, FloatArray]]] = {i: [] for i in range(n)}
@@ -211,8 +236,12 @@ def extract_run(contents: BagContents) -> RunData:
             if agent < n:
                 m = store.deserialize_cdr(data, 'geometry_msgs/msg/PoseStamped')
                 q = m.pose.orientation
-                truth[(tick_of(m.header.stamp), agent)] = np.array(
-                    [m.pose.position.x, m.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+                k = tick_of(m.header.stamp)
+                if k > limit:
+                    beyond['truth'].append(k)
+                elif k >= 0:
+                    truth[(k, agent)] = np.array(
+                        [m.pose.position.x, m.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
             continue
         parsed = parse_agent_topic(topic)
         if parsed is None or parsed[0] >= n:
@@ -223,12 +252,17 @@ def extract_run(contents: BagContents) -> RunData:
             q = m.pose.orientation
             k = tick_of(m.header.stamp)
             stamp = stamp_to_ns(m.header.stamp)
-            if k >= 0:
+            if k > limit:
+                beyond['pose'].append(k)
+            elif k >= 0:
                 poses[(k, agent)] = (np.array([m.pose.position.x, m.pose.position.y,
                                                quaternion_to_yaw(q.x, q.y, q.z, q.w)]), t, stamp)
         elif kind == 'state':
             m = store.deserialize_cdr(data, 'iocs_msgs/msg/AgentState')
-            states[(int(m.tick), agent)] = m
+            if int(m.tick) > limit:
+                beyond['state'].append(int(m.tick))
+            else:
+                states[(int(m.tick), agent)] = m
         elif kind == 'cmd_vel':
             m = store.deserialize_cdr(data, 'geometry_msgs/msg/Twist')
             commands[agent].append((t, np.array([m.linear.x, m.angular.z])))
@@ -255,7 +289,6 @@ def extract_run(contents: BagContents) -> RunData:
             held[k, i] = (m.held_target.x, m.held_target.y)
     cmd = np.full((ticks, n, 2), np.nan)
     cmd_recv = np.full((ticks, n), -1, dtype=np.int64)
-    lockstep = CLOCK_TOPIC in contents.topics or (scenario is not None and scenario.run.mode == 'lockstep')
     for i in range(n):
         if lockstep:
             # Exactly one command per tick, in order: the j-th command is the one of tick j.
@@ -277,5 +310,32 @@ def extract_run(contents: BagContents) -> RunData:
         for (k, i), p in truth.items():
             if 0 <= k < ticks:
                 truth_arr[k, i] = p
+    dropped = {kind: len(ks) for kind, ks in beyond.items() if ks}
+    notes = [_dropped_note(beyond, reached, limit - reached, dt)] if dropped else []
     return RunData(contents, scenario, formation, dt, t0, pose_arr, recv, est, psi, inter, held, cmd, cmd_recv,
-                   stamps, truth_arr)
+                   stamps, truth_arr, dropped, notes)
+
+
+def last_tick_reached(contents: BagContents, num_agents: int, goal_stamp_ns: int, dt: float, lockstep: bool) -> int:
+    """The last tick the recording really reached, from what was recorded rather than from any stamp.
+
+    Lock-step: the simulator publishes one ``/clock`` and one pose per agent each tick from tick 0,
+    so the number of those messages bounds the ticks. Free-running: stamps are wall time, like the
+    recorder's receive times, so the newest receive time bounds them.
+    """
+    if lockstep:
+        counts: dict[str, int] = {}
+        for topic, _, _ in contents.messages:
+            counts[topic] = counts.get(topic, 0) + 1
+        published = counts.get(CLOCK_TOPIC, 0) or max(counts.get(pose_topic(i), 0) for i in range(num_agents))
+        return published - 1
+    newest = max((t for _, t, _ in contents.messages), default=goal_stamp_ns)
+    return tick_of_stamp(newest, goal_stamp_ns, dt)
+
+
+def _dropped_note(beyond: dict[str, list[int]], reached: int, margin: int, dt: float) -> str:
+    what = ', '.join(f'{len(ks)} {kind} message{"s" if len(ks) > 1 else ""}' for kind, ks in beyond.items() if ks)
+    furthest = max(max(ks) for ks in beyond.values() if ks)
+    return (f'dropped {what} whose tick lies beyond the recording (after tick {reached + margin}: the last '
+            f'tick recorded, {reached}, plus {margin * dt:.1f} s); the furthest was {(furthest - reached) * dt:.1f} s '
+            'after the end of the recording')
