@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -45,66 +46,118 @@ def bag(tmp_path):
     return tmp_path / 'bag', np.array(times)
 
 
+class Output:
+    """The lines a process prints, read on a thread (so that a test can wait for one)."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.lines: list[str] = []
+        self._thread = threading.Thread(target=lambda: self.lines.extend(proc.stdout), daemon=True)
+        self._thread.start()
+
+    def has(self, text: str) -> bool:
+        return any(text in line for line in self.lines)
+
+    def text(self) -> str:
+        self._thread.join(timeout=10)
+        return ''.join(self.lines)
+
+
 def listen(domain_id, argv, spawn, seconds):
-    """Run `iocs replay ARGV` and collect what it publishes; returns poses with arrival times."""
+    """Run `iocs replay ARGV --wait-for /probe/pose` and collect what it publishes; returns poses with
+    their message infos (``source_timestamp``: sent, ``received_timestamp``: received, ns). The
+    subscription is made only once the replay says that it waits for it: a replay that did not wait
+    would have sent (and lost) its first messages by then."""
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
     node = rclpy.create_node('listener', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     got, notes, others = [], [], []
-    node.create_subscription(PoseStamped, '/probe/pose', lambda m: got.append((time.monotonic(), m)),
-                             QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
     node.create_subscription(String, '/probe/other', lambda m: others.append(m), 10)
     try:
         proc = subprocess.Popen([sys.executable, '-m', 'iocs_bringup.cli', 'replay', *argv, '--domain-id',
-                                 str(domain_id), '--delay', '1.0'], env=ros_environment(domain_id),
+                                 str(domain_id), '--wait-for', '/probe/pose'], env=ros_environment(domain_id),
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         spawn.append(proc)
+        output = Output(proc)
+        startup = time.monotonic() + 120  # a generous bound on a start-up that blocks nothing else
+        while not output.has('waiting for a subscriber on /probe/pose') and proc.poll() is None:
+            assert time.monotonic() < startup, output.text()
+            executor.spin_once(timeout_sec=0.05)
+        # Arrival: when DDS received the message in this process (what the replay controls), not when
+        # this test's Python executor got round to it.
+        node.create_subscription(PoseStamped, '/probe/pose', lambda m, info: got.append((info, m)),
+                                 QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
         end = time.monotonic() + seconds
         late = None
-        while time.monotonic() < end and proc.poll() is None and (len(got) < COUNT or (late and not notes)):
+        while proc.poll() is None and (len(got) < COUNT or (late and not notes)):
+            assert time.monotonic() < end, f'{len(got)} of {COUNT} messages; {output.text()}'
             executor.spin_once(timeout_sec=0.002)
             if late is None and len(got) >= 10:
                 # A subscriber that joins after the note was sent still gets it (transient local, as recorded).
                 late = node.create_subscription(String, '/probe/note', lambda m: notes.append(m.data),
                                                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        proc.wait(timeout=30)
-        output = proc.stdout.read()
+        while late is not None and not notes and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        proc.wait(timeout=60)
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return got, notes, others, proc.returncode, output
+    return got, notes, others, proc.returncode, output.text()
 
 
-def test_replay_keeps_timing_order_and_qos(bag, domain_id, spawn):
+def test_replay_waits_for_its_subscriber_and_keeps_timing_order_and_qos(bag, domain_id, spawn):
     path, times = bag
     got, notes, others, code, output = listen(domain_id, [str(path), '--topics', '/probe/pose', '/probe/note'],
-                                              spawn, 8.0)
+                                              spawn, 60.0)
     assert code == 0, output
+    assert 'subscribers matched' in output
     assert [int(m.header.frame_id) for _, m in got] == list(range(COUNT))
-    arrival = np.array([t for t, _ in got])
     recorded = (times - times[0]) / 1e9
-    error = np.abs((arrival - arrival[0]) - recorded)
+    sent, received = (np.array([info[key] for info, _ in got]) / 1e9 for key in ('source_timestamp',
+                                                                                 'received_timestamp'))
+    error = np.abs((received - received[0]) - recorded)
+    sent_error = np.abs((sent - sent[0]) - recorded)
+    figures = (f'received: p95 {np.percentile(error, 95) * 1e3:.1f} ms, max {error.max() * 1e3:.1f} ms; '
+               f'sent: p95 {np.percentile(sent_error, 95) * 1e3:.1f} ms, max {sent_error.max() * 1e3:.1f} ms')
+    print(figures)
     # Stated tolerance: p95 <= 10 ms, worst <= 40 ms on a shared 2-core machine.
-    assert np.percentile(error, 95) <= 0.010, np.percentile(error, 95)
-    assert error.max() <= 0.040
+    assert np.percentile(error, 95) <= 0.010, figures
+    assert error.max() <= 0.040, figures
     assert others == []  # not selected
     assert notes == ['hello']
 
 
 def test_replay_rate_factor(bag, domain_id, spawn):
     path, times = bag
-    got, _, _, code, output = listen(domain_id, [str(path), '--rate', '2.0', '--topics', '/probe/pose'], spawn, 8.0)
+    got, _, _, code, output = listen(domain_id, [str(path), '--rate', '2.0', '--topics', '/probe/pose'], spawn, 60.0)
     assert code == 0, output
-    span = got[-1][0] - got[0][0]
+    assert len(got) == COUNT
+    span = (got[-1][0]['received_timestamp'] - got[0][0]['received_timestamp']) / 1e9
     assert span == pytest.approx((times[-1] - times[0]) / 1e9 / 2.0, abs=0.03)
 
 
-def test_replay_refuses_unknown_topics(bag):
+def test_replay_gives_up_when_nobody_subscribes(bag, domain_id):
+    path, _ = bag
+    proc = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'replay', str(path), '--domain-id', str(domain_id),
+                           '--wait-for', '/probe/pose', '--wait-timeout', '1'],
+                          capture_output=True, text=True, timeout=120, env=ros_environment(domain_id))
+    assert proc.returncode == 2, proc.stderr
+    assert 'no subscriber matched on /probe/pose within 1 s: nothing was played' in proc.stderr
+
+
+def test_replay_refuses_to_wait_for_a_topic_it_does_not_play(bag, domain_id):
+    path, _ = bag
+    proc = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'replay', str(path), '--topics', '/probe/pose',
+                           '--wait-for', '/probe/note'], capture_output=True, text=True, timeout=60,
+                          env=ros_environment(domain_id))
+    assert proc.returncode == 2 and "wait_for: ['/probe/note'] are not played" in proc.stderr
+
+
+def test_replay_refuses_unknown_topics(bag, domain_id):
     path, _ = bag
     proc = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'replay', str(path), '--topics', '/nope'],
-                          capture_output=True, text=True, timeout=60, env=ros_environment(1))
+                          capture_output=True, text=True, timeout=60, env=ros_environment(domain_id))
     assert proc.returncode == 2 and 'no such topics' in proc.stderr
