@@ -5,22 +5,24 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import processes_mentioning
+from conftest import SCENARIOS, processes_mentioning
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from iocs_bringup.analysis import analyze, compare
+from iocs_agent.scenario import load_scenario
+from iocs_bringup.analysis import analyze, compare, compare_markdown, scenario_differences
 from iocs_bringup.bagread import extract_run, read_bag
+from iocs_bringup.cli import format_summary
 from iocs_bringup.orchestrator import run
 
 
 @pytest.fixture(scope='module')
 def recorded(tmp_path_factory):
-    from conftest import SCENARIOS
     out = tmp_path_factory.mktemp('runs')
     first = run(SCENARIOS / 'paper_static.yaml', output_dir=out, progress=lambda _l: None)
     second = run(SCENARIOS / 'paper_static.yaml', ['control.update_step=2.0'], output_dir=out,
@@ -66,6 +68,69 @@ def test_compare_gives_zero_cmae_against_itself(recorded):
     rows = result['runs']
     assert rows[0]['cmae_rad_s'] == 0.0 and rows[1]['cmae_time_aligned_rad_s'] == 0.0
     assert rows[2]['cmae_rad_s'] > 0.0 and rows[2]['converged_tick'] == second.converged_tick
+
+
+def test_compare_labels_each_run_by_what_differs_in_its_recorded_scenario(recorded):
+    first, second = recorded
+    a = analyze(extract_run(read_bag(first.bag_path)))
+    b = analyze(extract_run(read_bag(second.bag_path)))
+    rows = compare([a, b])['runs']
+    # The override of the second run is in its recorded scenario, and only it differs.
+    assert rows[0]['label'] == 'paper_static control.update_step=1.0'
+    assert rows[1]['label'] == 'paper_static control.update_step=2.0'
+    assert rows[1]['differs'] == {'control.update_step': '2.0'}
+    assert compare([a, a])['runs'][0]['label'] == 'paper_static'  # nothing differs: the name alone
+    text = compare_markdown(compare([a, b]))
+    assert '| paper_static control.update_step=2.0 |' in text
+
+
+def test_scenario_differences_name_every_differing_key_and_the_seed():
+    base = load_scenario(SCENARIOS / 'paper_static.yaml')
+    other = load_scenario(SCENARIOS / 'paper_static.yaml', ['initial.seed=7', 'control.iocs=false'])
+    assert scenario_differences([base, other, None]) == [
+        {'control.iocs': 'true', 'initial.seed': '1'},
+        {'control.iocs': 'false', 'initial.seed': '7'},
+        {'control.iocs': '(unset)', 'initial.seed': '(unset)'},
+    ]
+
+
+def test_analyze_command_takes_several_bags_and_run_directories(recorded):
+    first, second = recorded
+    run_dir = Path(second.bag_path).parent
+    proc = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'analyze', first.bag_path, str(run_dir),
+                           '--no-animation'], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    for result in recorded:
+        out = Path(result.bag_path).parent / 'analysis'
+        summary = json.loads((out / 'summary.json').read_text())
+        assert summary['bag'] == result.bag_path and summary['converged_tick'] == result.converged_tick
+        assert (out / 'trajectories.png').is_file()
+    assert proc.stdout.count('converged at tick') == 2 and 'analysed 2 of 2 bags' in proc.stdout
+    refused = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'analyze', first.bag_path, str(run_dir),
+                              '--output', 'x'], capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and '--output takes one bag' in refused.stderr
+
+
+def test_analyze_reports_a_bad_bag_and_goes_on(recorded, tmp_path):
+    first, _ = recorded
+    (tmp_path / 'empty').mkdir()
+    proc = subprocess.run([sys.executable, '-m', 'iocs_bringup.cli', 'analyze', str(tmp_path / 'empty'),
+                           first.bag_path, '--no-animation'], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert 'no .mcap file' in proc.stderr and 'analysed 1 of 2 bags' in proc.stdout
+
+
+def test_run_summary_says_which_tick_is_which(recorded):
+    first, _ = recorded
+    text = format_summary(first)
+    assert f'converged at  tick {first.converged_tick} of the run' in text
+    assert f'errors at convergence (tick {first.converged_tick} of the run)' in text
+    # A switch at tick 300: the tracker's tick counts from it, the snapshot's from the start of the run.
+    dynamic = replace(first, converged_tick=167, phase_ticks={1: 167},
+                      at_convergence={**first.at_convergence, 'tick': 467}, ticks=467)
+    text = format_summary(dynamic)
+    assert 'converged at  tick 167 after the formation switch at tick 300 (tick 467 of the run)' in text
+    assert 'errors at convergence (tick 467 of the run)' in text
 
 
 def test_bag_passes_the_independent_mcap_reader(recorded):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from iocs_agent.formation import position_errors
 from iocs_agent.geometry import rotate, wrap_angle
 from iocs_agent.law import ControlParams, controlled_point
 from iocs_agent.names import CLOCK_TOPIC
+from iocs_agent.scenario import Scenario
 from iocs_agent.units import m_to_px
 from iocs_bringup.bagread import RunData
 from iocs_bringup.tracker import ConvergenceTracker
@@ -38,6 +40,8 @@ class Analysis:
     heading_error: FloatArray  # (T, N) rad
     intermediate_world: FloatArray  # (T, N, 2) virtual points in the world frame
     intermediate_heading: FloatArray  # (T, N) theta - psi, unwrapped
+    true_position_error: FloatArray | None = None  # (T, N) m from the simulator's true poses (camera runs)
+    true_heading_error: FloatArray | None = None  # (T, N) rad from the simulator's true poses (camera runs)
 
 
 def _stats(values: FloatArray) -> dict[str, float]:
@@ -47,6 +51,14 @@ def _stats(values: FloatArray) -> dict[str, float]:
         return {}
     return {'p50': float(np.percentile(values, 50)), 'p95': float(np.percentile(values, 95)),
             'p99': float(np.percentile(values, 99)), 'max': float(values.max()), 'n': int(len(values))}
+
+
+def tick_phrase(tick: int, phase_start: int) -> str:
+    """Say which tick a tick counted from a phase's start is: ``tick 140 of the run`` (first phase),
+    else ``tick 167 after the formation switch at tick 300 (tick 467 of the run)``."""
+    if phase_start == 0:
+        return f'tick {tick} of the run'
+    return f'tick {tick} after the formation switch at tick {phase_start} (tick {tick + phase_start} of the run)'
 
 
 def topic_statistics(run: RunData) -> dict[str, dict[str, float]]:
@@ -99,12 +111,18 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
     points = controlled_point(control, run.poses)
     pos_err = position_errors(points, desired)
     head_err = wrap_angle(run.poses[..., 2] - run.formation.desired_heading)
+    true_err = true_head_err = None
+    if run.truth is not None:
+        true_err = position_errors(controlled_point(control, run.truth), desired)
+        true_head_err = wrap_angle(run.truth[..., 2] - run.formation.desired_heading)
     inter_world = run.poses[..., :2] + rotate(run.poses[..., 2], run.intermediate)
     inter_heading = run.poses[..., 2] - run.psi
     for i in range(n):  # psi is wrapped: unwrap the intermediate heading over the recorded ticks
         ok = np.isfinite(inter_heading[:, i])
         inter_heading[ok, i] = np.unwrap(inter_heading[ok, i])
-    end = tracker.converged_tick + run.formation.phases[-1].start_tick if tracker.converged_tick else ticks
+    last_start = run.formation.phases[-1].start_tick
+    conv_abs = tracker.converged_tick + last_start if tracker.converged_tick is not None else None
+    end = conv_abs if conv_abs else ticks
     omega = run.commands[..., 1]
     turning = np.nansum(np.abs(omega[:end]), axis=0) * run.dt
     mean_rate = turning / (end * run.dt) if end else np.full(n, np.nan)
@@ -124,11 +142,11 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
                 'position_error_px': m_to_px(pos_err[k], mpp).tolist() if sc else None,
                 'heading_error_rad': head_err[k].tolist()}
 
-    conv_abs = (tracker.converged_tick + run.formation.phases[-1].start_tick) if tracker.converged_tick else None
     summary = {
         'bag': str(run.contents.path),
         'complete': run.contents.complete,
-        'note': run.contents.note,
+        'note': '; '.join(note for note in (run.contents.note, *run.notes) if note),
+        'dropped_messages': run.dropped,
         'scenario': sc.name if sc else None,
         'mode': 'lockstep' if lockstep else 'free',
         'agents': n,
@@ -138,9 +156,11 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
         'missing_pose_ticks': {str(i): int(np.sum(~np.isfinite(run.poses[:, i, 0]))) for i in range(n)},
         'convergence_box_m': box,
         'converged': tracker.converged_tick is not None,
-        'converged_tick': tracker.converged_tick,
-        'converged_time_s': tracker.converged_tick * run.dt if tracker.converged_tick else None,
-        'phase_ticks': {str(k): v for k, v in tracker.phase_ticks.items()},
+        'converged_tick': tracker.converged_tick,  # counted from the start of the last phase
+        'converged_time_s': tracker.converged_tick * run.dt if tracker.converged_tick is not None else None,
+        'last_phase_start_tick': last_start,
+        'converged_tick_of_run': conv_abs,
+        'phase_ticks': {str(k): v for k, v in tracker.phase_ticks.items()},  # each from its phase's start
         'at_convergence': snapshot(conv_abs) if conv_abs is not None else None,
         'final': snapshot(last) if last >= 0 else None,
         'turning_rad': turning.tolist(),
@@ -150,7 +170,8 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
         'topics': topic_statistics(run),
         'vision': vision_accuracy(run),
     }
-    return Analysis(run, summary, pos_err, head_err, inter_world, inter_heading)
+    return Analysis(run, summary, pos_err, head_err, inter_world, inter_heading, true_err,
+                    true_head_err)
 
 
 def summary_markdown(a: Analysis) -> str:
@@ -158,11 +179,22 @@ def summary_markdown(a: Analysis) -> str:
     lines = [f'# Analysis of {s["bag"]}', '']
     if s['note']:
         lines += [f'**{s["note"]}**', '']
-    converged = f'yes, at tick {s["converged_tick"]} ({s["converged_time_s"]:.2f} s)' if s['converged'] else 'no'
+    start = s['last_phase_start_tick']
+    converged = 'no'
+    if s['converged']:
+        since = ' after the switch' if start else ''
+        converged = f'yes, at {tick_phrase(s["converged_tick"], start)}: {s["converged_time_s"]:.2f} s{since}'
+    phases = a.run.formation.phases
     lines += [
         f'- scenario: {s["scenario"] or "(not recorded)"}, {s["agents"]} agents, {s["mode"]}, dt = {s["dt"]} s',
         f'- ticks recorded: {s["ticks_recorded"]} ({s["complete_ticks"]} with every pose)',
         f'- converged: {converged}',
+    ]
+    if len(phases) > 1:
+        reached = [f'phase {k} ' + (tick_phrase(s['phase_ticks'][str(k)], phase.start_tick)
+                                    if str(k) in s['phase_ticks'] else 'never') for k, phase in enumerate(phases)]
+        lines.append('- first in the box: ' + '; '.join(reached))
+    lines += [
         f'- largest excursion outside the arena: {s["max_excursion_m"]:.3f} m',
         '',
         '| agent | position error [m] | heading error [rad] | turning until convergence [rad] '
@@ -174,7 +206,8 @@ def summary_markdown(a: Analysis) -> str:
     for i in range(s['agents']):
         lines.append(f'| {i} | {snap["position_error_m"][i]:.4f} | {snap["heading_error_rad"][i]:+.4f} | '
                      f'{s["turning_rad"][i]:.2f} | {s["mean_abs_omega_rad_s"][i]:.3f} |')
-    lines += ['', f'Errors are at {"convergence" if s["at_convergence"] else "the last complete tick"}.', '',
+    where = 'convergence' if s['at_convergence'] else 'the last complete tick'
+    lines += ['', f'Errors are at {where} (tick {snap.get("tick", "-")} of the run).', '',
               '| topic | messages | rate [Hz] | longest gap [s] |', '|---|---|---|---|']
     for topic, st in s['topics'].items():
         lines.append(f'| {topic} | {st["count"]} | {st["rate_hz"]:.1f} | {st["max_gap_s"]:.3f} |')
@@ -196,14 +229,48 @@ def summary_markdown(a: Analysis) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def flatten(raw: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """A nested mapping as ``{'section.key': value}`` (lists stay values)."""
+    out: dict[str, Any] = {}
+    for key, value in raw.items():
+        if isinstance(value, Mapping):
+            out.update(flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
+
+
+LABEL_VALUE_CHARS = 40  # a longer value (e.g. a list of desired positions) is cut in a label
+
+
+def _label_value(value: Any) -> str:
+    text = value if isinstance(value, str) else json.dumps(value, separators=(',', ':'), default=str)  # as in --set
+    return text if len(text) <= LABEL_VALUE_CHARS else text[:LABEL_VALUE_CHARS - 3] + '...'
+
+
+def scenario_differences(scenarios: Sequence[Scenario | None]) -> list[dict[str, str]]:
+    """For each run, the recorded scenario values (``section.key``, as in ``--set``) that are not the
+    same in every run: what tells the runs apart. A key a run's scenario lacks is ``(unset)``."""
+    flat = [flatten(sc.raw) if sc is not None else {} for sc in scenarios]
+    keys = list(dict.fromkeys(k for f in flat for k in f if k not in ('name', 'description')))
+    differing = [k for k in keys if len({json.dumps(f.get(k, None), sort_keys=True, default=str) for f in flat}) > 1]
+    return [{k: _label_value(f[k]) if k in f else '(unset)' for k in differing} for f in flat]
+
+
 def compare(analyses: list[Analysis]) -> dict[str, Any]:
-    """The runs side by side, and the CMAE of every run against the first (method.md 5)."""
+    """The runs side by side, and the CMAE of every run against the first (method.md 5).
+
+    Each row's ``label`` is its scenario's name and the recorded scenario values in which the runs
+    differ (e.g. ``paper_static control.update_step=2.0``)."""
     ref = analyses[0]
+    differences = scenario_differences([a.run.scenario for a in analyses])
     rows = []
-    for a in analyses:
+    for a, differs in zip(analyses, differences, strict=True):
         s = a.summary
         snap = s['at_convergence'] or s['final']
-        row = {'bag': s['bag'], 'scenario': s['scenario'], 'converged_tick': s['converged_tick'],
+        label = ' '.join([s['scenario'] or '(no recorded scenario)', *(f'{k}={v}' for k, v in differs.items())])
+        row = {'label': label, 'differs': differs, 'bag': s['bag'], 'scenario': s['scenario'],
+               'converged_tick': s['converged_tick'], 'converged_tick_of_run': s['converged_tick_of_run'],
                'worst_position_error_m': max(snap['position_error_m']),
                'worst_heading_error_rad': max(abs(h) for h in snap['heading_error_rad']),
                'mean_abs_omega_rad_s': float(np.mean(s['mean_abs_omega_rad_s'])),
@@ -212,8 +279,8 @@ def compare(analyses: list[Analysis]) -> dict[str, Any]:
             row['cmae_rad_s'] = float(np.mean(np.abs(np.array(ref.summary['mean_abs_omega_rad_s'])
                                                      - np.array(s['mean_abs_omega_rad_s']))))
             k = min(a.run.num_ticks, ref.run.num_ticks)
-            if s['converged_tick']:
-                k = min(k, s['converged_tick'] + a.run.formation.phases[-1].start_tick)
+            if s['converged_tick_of_run']:
+                k = min(k, s['converged_tick_of_run'])
             diff = np.abs(ref.run.commands[:k, :, 1] - a.run.commands[:k, :, 1])
             row['cmae_time_aligned_rad_s'] = float(np.nanmean(np.nansum(diff, axis=0) * a.run.dt / (k * a.run.dt)))
         rows.append(row)
@@ -222,14 +289,18 @@ def compare(analyses: list[Analysis]) -> dict[str, Any]:
 
 def compare_markdown(result: dict[str, Any]) -> str:
     lines = [f'# Comparison (CMAE against {result["reference"]})', '',
-             '| run | scenario | converged tick | worst pos. error [m] | worst heading [rad] '
-             '| mean abs omega [rad/s] | CMAE [rad/s] | CMAE time-aligned [rad/s] | excursion [m] |',
+             'Each run is named by its scenario and the recorded scenario values in which the runs differ. '
+             'Convergence: ticks after the start of the last phase (in brackets: tick of the run).', '',
+             '| run | converged at tick | worst pos. error [m] | worst heading [rad] '
+             '| mean abs omega [rad/s] | CMAE [rad/s] | CMAE time-aligned [rad/s] | excursion [m] | bag |',
              '|---|---|---|---|---|---|---|---|---|']
     for r in result['runs']:
-        lines.append(f'| {r["bag"]} | {r["scenario"]} | {r["converged_tick"] if r["converged_tick"] else "-"} | '
+        converged = f'{r["converged_tick"]} ({r["converged_tick_of_run"]})' if r['converged_tick'] else '-'
+        lines.append(f'| {r["label"]} | {converged} | '
                      f'{r["worst_position_error_m"]:.4f} | {r["worst_heading_error_rad"]:.3f} | '
                      f'{r["mean_abs_omega_rad_s"]:.3f} | {r.get("cmae_rad_s", float("nan")):.3f} | '
-                     f'{r.get("cmae_time_aligned_rad_s", float("nan")):.3f} | {r["max_excursion_m"]:.3f} |')
+                     f'{r.get("cmae_time_aligned_rad_s", float("nan")):.3f} | {r["max_excursion_m"]:.3f} | '
+                     f'{r["bag"]} |')
     return '\n'.join(lines) + '\n'
 
 

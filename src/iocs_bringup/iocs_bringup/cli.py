@@ -3,9 +3,10 @@
     iocs run SCENARIO [--mode free] [--set control.iocs=false] [--seed 3] [--output runs]
     iocs check SCENARIO        validate a scenario and print it in SI units
     iocs reproduce [--quick]   the paper's experiments: report.md, report.json, figures
-    iocs analyze BAG           metrics, figures and an animation of a recorded run
+    iocs analyze BAG...        metrics, figures and an animation of each recorded run
     iocs compare BAG BAG...    runs side by side, CMAE against the first
-    iocs replay BAG            republish a recording with its timing (--rate, --start, --loop, --topics)
+    iocs replay BAG            republish a recording with its timing (--rate, --start, --loop, --topics,
+                               --wait-for TOPIC: first wait until TOPIC has a subscriber)
     iocs view                  live view of a running system (web page on 127.0.0.1:8765, RViz markers)
 
 SCENARIO is a YAML path or the name of a file in config/scenarios (``paper_static``). Exit codes of
@@ -49,20 +50,30 @@ def _verdict(result: RunResult) -> str:
 
 
 def format_summary(result: RunResult) -> str:
-    """The human-readable summary of a run."""
+    """The human-readable summary of a run; every tick says what it is counted from."""
+    from iocs_bringup.analysis import tick_phrase
+
     mpp = result.metres_per_pixel
+    converged = '-'
+    if result.converged and result.at_convergence:
+        # The tracker counts convergence from the last phase's start; its snapshot's tick is the run's.
+        converged = tick_phrase(result.converged_tick, result.at_convergence['tick'] - result.converged_tick)
     lines = [
         f'scenario      {result.scenario} ({result.mode})',
         f'result        {_verdict(result)} ({result.reason})',
-        f'converged at  {"tick " + str(result.converged_tick) if result.converged else "-"}'
-        + (f'  (phases: {result.phase_ticks})' if len(result.phase_ticks) > 1 else ''),
-        f'ticks run     {result.ticks} in {result.wall_time:.1f} s wall',
+        f'converged at  {converged}',
+    ]
+    if len(result.phase_ticks) > 1:
+        lines.append('in the box    ' + ', '.join(f'phase {k} {t} ticks after its start'
+                                                   for k, t in sorted(result.phase_ticks.items())))
+    lines += [
+        f'last tick     {result.ticks} of the run, after {result.wall_time:.1f} s wall',
         f'max excursion {result.max_excursion_m:.3f} m outside the arena',
     ]
     snap = result.at_convergence or result.final
     if snap:
         label = 'at convergence' if result.at_convergence else 'at the last tick'
-        lines.append(f'errors {label} (tick {snap["tick"]}):')
+        lines.append(f'errors {label} (tick {snap["tick"]} of the run):')
         lines.append('  agent   position [m]   [px]    heading [rad]')
         for i, (p, h) in enumerate(zip(snap['position_error_m'], snap['heading_error_rad'], strict=True)):
             lines.append(f'  {i:5d}   {p:12.4f}   {float(m_to_px(p, mpp)):6.2f}    {h:+.4f}')
@@ -84,27 +95,52 @@ def _describe(scenario: Scenario) -> str:
     }, indent=2, default=str)
 
 
-def _analyze(args: argparse.Namespace) -> int:
-    from iocs_bringup.analysis import analyze, summary_markdown, write_json
+def bag_of(path: str | Path) -> Path:
+    """A bag directory or .mcap file as given, or the ``bag/`` of a run directory."""
+    path = Path(path)
+    return path / 'bag' if (path / 'bag').is_dir() else path
+
+
+def _analyze_one(bag: Path, out: Path, animate: bool) -> None:
+    from iocs_bringup.analysis import analyze, summary_markdown, tick_phrase, write_json
     from iocs_bringup.bagread import extract_run, read_bag
     from iocs_bringup.plots import animation, figures
 
-    bag = Path(args.bag)
-    out = Path(args.output) if args.output else (bag if bag.is_dir() else bag.parent).parent / 'analysis'
-    out.mkdir(parents=True, exist_ok=True)
     result = analyze(extract_run(read_bag(bag)))
+    out.mkdir(parents=True, exist_ok=True)
     write_json(out / 'summary.json', result.summary)
     (out / 'summary.md').write_text(summary_markdown(result))
     names = figures(result, out)
-    if not args.no_animation:
+    if animate:
         names.append(animation(result, out / 'animation.gif').name)
     s = result.summary
     if s['note']:
         print(s['note'])
-    verdict = f'converged at tick {s["converged_tick"]}' if s['converged'] else 'not converged'
+    verdict = ('converged at ' + tick_phrase(s['converged_tick'], s['last_phase_start_tick']) if s['converged']
+               else 'not converged')
     print(f'{s["scenario"] or bag}: {verdict} ({s["ticks_recorded"]} ticks recorded)')
     print(f'wrote {out}/summary.md, summary.json, ' + ', '.join(names))
-    return 0
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from iocs_bringup.bag import BagError
+
+    bags = [bag_of(b) for b in args.bags]
+    if args.output and len(bags) > 1:
+        print('iocs: --output takes one bag; with several, each goes to its own <run dir>/analysis',
+              file=sys.stderr)
+        return EXIT_ERROR
+    failed = 0
+    for bag in bags:
+        out = Path(args.output) if args.output else (bag if bag.is_dir() else bag.parent).parent / 'analysis'
+        try:
+            _analyze_one(bag, out, not args.no_animation)
+        except (BagError, ValueError) as exc:
+            print(f'iocs: {bag}: {exc}', file=sys.stderr)
+            failed += 1
+    if len(bags) > 1:
+        print(f'analysed {len(bags) - failed} of {len(bags)} bags')
+    return EXIT_ERROR if failed else 0
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -113,7 +149,7 @@ def _compare(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
-    result = compare([analyze(extract_run(read_bag(b))) for b in args.bags])
+    result = compare([analyze(extract_run(read_bag(bag_of(b)))) for b in args.bags])
     write_json(out / 'compare.json', result)
     text = compare_markdown(result)
     (out / 'compare.md').write_text(text)
@@ -129,9 +165,11 @@ def _replay(args: argparse.Namespace) -> int:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     ros = ['--ros-args', '-p', f'bag:={args.bag}', '-p', f'rate:={args.rate}', '-p', f'start_offset:={args.start}',
            '-p', f'loop:={str(args.loop).lower()}', '-p', f'clock:={str(not args.no_clock).lower()}',
-           '-p', f'delay:={args.delay}']
+           '-p', f'delay:={args.delay}', '-p', f'wait_timeout:={args.wait_timeout}']
     if args.topics:
         ros += ['-p', 'topics:=[' + ','.join(args.topics) + ']']
+    if args.wait_for is not None:
+        ros += ['-p', 'wait_for:=[' + ','.join(f"'{t}'" for t in args.wait_for or ['*']) + ']']  # YAML: quote *
     return replay.main(ros)
 
 
@@ -169,12 +207,13 @@ def main(argv: list[str] | None = None) -> int:
     p_rep.add_argument('--quick', action='store_true', help='small sizes (seconds), for tests and a first look')
     p_rep.add_argument('--workers', type=int, default=2, help='processes for the lambda sweep (default 2)')
     p_rep.add_argument('--rounds-c', type=int, help='rounds per N and lambda in the sweep (default 1000)')
-    p_an = sub.add_parser('analyze', help='metrics, figures and an animation of a recorded run')
-    p_an.add_argument('bag', help='bag directory (or its .mcap file)')
-    p_an.add_argument('--output', help='where to write (default: <run dir>/analysis)')
+    p_an = sub.add_parser('analyze', help='metrics, figures and an animation of recorded runs')
+    p_an.add_argument('bags', nargs='+', metavar='BAG',
+                      help='bag directories (or .mcap files, or run directories); each is analysed on its own')
+    p_an.add_argument('--output', help='where to write, with one bag (default: <run dir>/analysis of each bag)')
     p_an.add_argument('--no-animation', action='store_true', help='skip the GIF')
     p_cmp = sub.add_parser('compare', help='metrics of several runs side by side, CMAE against the first')
-    p_cmp.add_argument('bags', nargs='+')
+    p_cmp.add_argument('bags', nargs='+', metavar='BAG', help='bag directories (or .mcap files, or run directories)')
     p_cmp.add_argument('--output', default='compare', help='where to write (default: compare)')
     p_rp = sub.add_parser('replay', help='republish a recorded run into ROS with its timing')
     p_rp.add_argument('bag')
@@ -183,7 +222,13 @@ def main(argv: list[str] | None = None) -> int:
     p_rp.add_argument('--loop', action='store_true')
     p_rp.add_argument('--topics', nargs='+', default=[], help='only these topics')
     p_rp.add_argument('--no-clock', action='store_true', help='do not publish /clock')
-    p_rp.add_argument('--delay', type=float, default=0.5, help='seconds before playing (default 0.5)')
+    p_rp.add_argument('--wait-for', nargs='*', metavar='TOPIC',
+                      help='before the first message, wait until each TOPIC (default: every played topic) has a '
+                           'matched subscriber')
+    p_rp.add_argument('--wait-timeout', type=float, default=60.0,
+                      help='seconds --wait-for waits before giving up with exit code 2 (default 60; 0: for ever)')
+    p_rp.add_argument('--delay', type=float, default=0.5,
+                      help='seconds before playing, after --wait-for (default 0.5)')
     p_rp.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
     p_check = sub.add_parser('check', help='validate a scenario and print it in SI units')
     p_check.add_argument('scenario')
