@@ -90,8 +90,9 @@ def test_scenario_differences_name_every_differing_key_and_the_seed():
     assert scenario_differences([base, other, None]) == [
         {'control.iocs': 'true', 'initial.seed': '1'},
         {'control.iocs': 'false', 'initial.seed': '7'},
-        {'control.iocs': '(unset)', 'initial.seed': '(unset)'},
+        {},  # no recorded scenario: nothing to tell, and it makes no other key differ
     ]
+    assert scenario_differences([base, base]) == [{}, {}]
 
 
 def test_analyze_command_takes_several_bags_and_run_directories(recorded):

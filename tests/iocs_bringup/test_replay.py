@@ -84,8 +84,7 @@ def listen(domain_id, argv, spawn, seconds):
         while not output.has('waiting for a subscriber on /probe/pose') and proc.poll() is None:
             assert time.monotonic() < startup, output.text()
             executor.spin_once(timeout_sec=0.05)
-        # Arrival: when DDS received the message in this process (what the replay controls), not when
-        # this test's Python executor got round to it.
+        # With the message info: when the replay sent each message and when DDS received it here.
         node.create_subscription(PoseStamped, '/probe/pose', lambda m, info: got.append((info, m)),
                                  QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE))
         end = time.monotonic() + seconds
@@ -115,13 +114,15 @@ def test_replay_waits_for_its_subscriber_and_keeps_timing_order_and_qos(bag, dom
     assert code == 0, output
     assert 'subscribers matched' in output
     assert [int(m.header.frame_id) for _, m in got] == list(range(COUNT))
+    # The replay's timing is when it published each message (the DDS source timestamp, taken in the
+    # replay's write); when this process received them depends on this process being scheduled too.
     recorded = (times - times[0]) / 1e9
     sent, received = (np.array([info[key] for info, _ in got]) / 1e9 for key in ('source_timestamp',
                                                                                  'received_timestamp'))
-    error = np.abs((received - received[0]) - recorded)
-    sent_error = np.abs((sent - sent[0]) - recorded)
-    figures = (f'received: p95 {np.percentile(error, 95) * 1e3:.1f} ms, max {error.max() * 1e3:.1f} ms; '
-               f'sent: p95 {np.percentile(sent_error, 95) * 1e3:.1f} ms, max {sent_error.max() * 1e3:.1f} ms')
+    error = np.abs((sent - sent[0]) - recorded)
+    arrival_error = np.abs((received - received[0]) - recorded)
+    figures = (f'sent: p95 {np.percentile(error, 95) * 1e3:.1f} ms, max {error.max() * 1e3:.1f} ms; received: '
+               f'p95 {np.percentile(arrival_error, 95) * 1e3:.1f} ms, max {arrival_error.max() * 1e3:.1f} ms')
     print(figures)
     # Stated tolerance: p95 <= 10 ms, worst <= 40 ms on a shared 2-core machine.
     assert np.percentile(error, 95) <= 0.010, figures
@@ -135,7 +136,7 @@ def test_replay_rate_factor(bag, domain_id, spawn):
     got, _, _, code, output = listen(domain_id, [str(path), '--rate', '2.0', '--topics', '/probe/pose'], spawn, 60.0)
     assert code == 0, output
     assert len(got) == COUNT
-    span = (got[-1][0]['received_timestamp'] - got[0][0]['received_timestamp']) / 1e9
+    span = (got[-1][0]['source_timestamp'] - got[0][0]['source_timestamp']) / 1e9
     assert span == pytest.approx((times[-1] - times[0]) / 1e9 / 2.0, abs=0.03)
 
 

@@ -250,11 +250,14 @@ def _label_value(value: Any) -> str:
 
 def scenario_differences(scenarios: Sequence[Scenario | None]) -> list[dict[str, str]]:
     """For each run, the recorded scenario values (``section.key``, as in ``--set``) that are not the
-    same in every run: what tells the runs apart. A key a run's scenario lacks is ``(unset)``."""
-    flat = [flatten(sc.raw) if sc is not None else {} for sc in scenarios]
-    keys = list(dict.fromkeys(k for f in flat for k in f if k not in ('name', 'description')))
-    differing = [k for k in keys if len({json.dumps(f.get(k, None), sort_keys=True, default=str) for f in flat}) > 1]
-    return [{k: _label_value(f[k]) if k in f else '(unset)' for k in differing} for f in flat]
+    same in every run with a recorded scenario: what tells the runs apart. A key a run's scenario
+    lacks is ``(unset)``; a run without a recorded scenario gets nothing."""
+    flat = [flatten(sc.raw) if sc is not None else None for sc in scenarios]
+    known = [f for f in flat if f is not None]
+    keys = list(dict.fromkeys(k for f in known for k in f if k not in ('name', 'description')))
+    differing = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True, default=str) for f in known}) > 1]
+    return [{k: _label_value(f[k]) if k in f else '(unset)' for k in differing} if f is not None else {}
+            for f in flat]
 
 
 def compare(analyses: list[Analysis]) -> dict[str, Any]:

@@ -231,8 +231,8 @@ def figures(a: Analysis, out: Path) -> list[str]:
 def animation(a: Analysis, path: Path, frames: int = 120, fps: int = 15) -> Path:
     """A GIF of the formation: robots with headings, trails, intermediate points, graph edges, goals,
     the arena; in camera runs the robots are the true poses and the vision poses small rings."""
-    from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.lines import Line2D
+    from PIL import Image
 
     plt = _plt()
     run = a.run
@@ -264,7 +264,7 @@ def animation(a: Analysis, path: Path, frames: int = 120, fps: int = 15) -> Path
     seen = [ax.plot([], [], 'o', mfc='none', mec=f'C{i}', ms=12, mew=0.8)[0] for i in range(n)] \
         if run.truth is not None else []
     virtual = ax.plot([], [], '+', color='k', ms=6)[0]
-    title = ax.set_title(' ', fontsize=10)
+    title = fig.suptitle(' ', fontsize=10)  # constrained layout makes room for a suptitle, not always for a title
     k = 'k'
     legend = [Line2D([], [], color=k, ls='', marker='o', ms=7, label='robot and heading'),
               Line2D([], [], color=k, lw=0.8, alpha=0.6, label=path_label.replace('path', 'trail'))]
@@ -297,10 +297,22 @@ def animation(a: Analysis, path: Path, frames: int = 120, fps: int = 15) -> Path
         title.set_text(f'{a.summary["scenario"] or "run"}: tick {tick} of the run, t = {tick * run.dt:.2f} s{where}')
         return [goals, *edges, *trails, *bodies, *noses, *seen, virtual, title]
 
-    draw(picks[-1])  # lay out once, with the last (longest) title, and keep that layout for every frame
+    moving = draw(picks[-1])  # lay out once, with the last (longest) title, and keep that layout
     fig.canvas.draw()
     fig.set_layout_engine('none')
-    anim = FuncAnimation(fig, draw, frames=picks, blit=False)
-    anim.save(path, writer=PillowWriter(fps=fps))
+    # Draw what does not move (axes, ticks, legend, arena) once and only the moving artists per
+    # frame: a full redraw per frame, as FuncAnimation saves, costs about ten times as much.
+    for artist in moving:
+        artist.set_animated(True)
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for tick in picks:
+        fig.canvas.restore_region(background)
+        for artist in draw(int(tick)):
+            fig.draw_artist(artist)
+        rgba = np.asarray(fig.canvas.buffer_rgba())
+        images.append(Image.fromarray(rgba[..., :3].copy()).convert('P', palette=Image.Palette.ADAPTIVE))
     plt.close(fig)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
     return path
