@@ -12,6 +12,7 @@ from sensor_msgs.msg import Image
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_pose, pose_to_msg
+from iocs_agent.scenario import load_scenario
 from iocs_vision.calibration import FloorCalibration
 from iocs_vision.markers import orb_template
 from iocs_vision.node import (
@@ -97,7 +98,8 @@ def test_rendered_camera_draws_the_true_poses(graph):
     executor.add_node(feeder)
     images = []
     feeder.create_subscription(Image, IMAGE_TOPIC, images.append, 10)
-    pubs = [feeder.create_publisher(PoseStamped, names.truth_topic(i), qos.publisher_qos('free')) for i in range(4)]
+    mode = load_scenario(scenario).run.mode  # the camera subscribes with the scenario's QoS, as the sim publishes
+    pubs = [feeder.create_publisher(PoseStamped, names.truth_topic(i), qos.publisher_qos(mode)) for i in range(4)]
 
     def publish():
         for i, pub in enumerate(pubs):

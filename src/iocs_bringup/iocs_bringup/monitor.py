@@ -35,6 +35,7 @@ class MonitorNode(Node):
         self.goal_stamp_ns: int | None = None
         self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last input pose
         self.last_truth_time: float | None = None
+        self.received = 0  # true poses handled so far
         self.first_input_time: float | None = None  # when the pose source was first heard
         truth = list(truth_topics) if truth_topics is not None else [names.pose_topic(i) for i in range(n)]
         if len(truth) != n:
@@ -77,6 +78,7 @@ class MonitorNode(Node):
     def _on_truth(self, agent: int, msg: PoseStamped) -> None:
         now = time.monotonic()
         self.last_truth_time = now
+        self.received += 1
         if self._inputs_are_truth:
             self._on_input(agent)
         if self.goal_stamp_ns is None:

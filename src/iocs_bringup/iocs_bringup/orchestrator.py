@@ -314,7 +314,8 @@ class _Execution:
             restore_signals()
         t = self.tracker
         return RunResult(
-            scenario=sc.name, mode=sc.run.mode, reason=reason, converged=t.converged_tick is not None,
+            scenario=sc.name, mode=sc.run.mode, reason=reason,
+            converged=t.converged_tick is not None and not reason.startswith(('error', 'stalled')),
             converged_tick=t.converged_tick, ticks=t.last.tick if t.last else 0,
             wall_time=time.monotonic() - started, run_dir=str(self.run_dir), bag_path=None, domain_id=self.domain,
             backend=self.rig.backend, phase_ticks=dict(t.phase_ticks), max_excursion_m=t.max_excursion,
@@ -416,6 +417,12 @@ class _Execution:
                 self._check_publishers()
                 self._forward_child_errors()
                 stalled = self._stall(monitor, now, t0, last_tick, last_tick_time)
+                if stalled:  # this loop may have been paused itself: judge again on what has arrived meanwhile
+                    self._drain(monitor, executor)
+                    tick = tracker.last.tick if tracker.last else -1
+                    if tick != last_tick:
+                        last_tick, last_tick_time = tick, time.monotonic()
+                    stalled = self._stall(monitor, time.monotonic(), t0, last_tick, last_tick_time)
                 if stalled:
                     self.show(f'{sc.name}: {stalled}')
                     return f'stalled: {stalled}'
@@ -424,6 +431,18 @@ class _Execution:
             if now >= next_report:
                 self.show(self._progress_line(now - t0, monitor.silent_agents(now, since=t0)))
                 next_report = now + 1.0
+
+    @staticmethod
+    def _drain(monitor: MonitorNode, executor: Any, budget: float = 2.0) -> None:
+        """Handle the messages already waiting (up to ``budget`` s), so that a pause of this process
+        is not taken for a pause of the robots."""
+        end = time.monotonic() + budget
+        while time.monotonic() < end:
+            before = monitor.received
+            for _ in range(50):
+                executor.spin_once(timeout_sec=0.0)
+            if monitor.received == before:
+                return
 
     def _past_the_end(self, monitor: MonitorNode) -> bool:
         """Free-running: the wall clock is past the last tick (and the late poses' window): even when the
@@ -453,7 +472,8 @@ class _Execution:
             return f'no pose of any robot for {now - t0:.0f} s since the start: is {source} working?'
         if silent:
             return f'no pose of agent(s) {", ".join(map(str, silent))} for {limit:.0f} s from {source}'
-        if now - last_tick_time > limit:
+        # The first complete tick may take a while after the first pose on a loaded machine.
+        if now - max(last_tick_time, heard) > (limit if last_tick >= 0 else 3 * limit):
             return f'no complete tick for {limit:.0f} s (last {last_tick}): some robot\'s true pose stopped arriving'
         return ''
 
