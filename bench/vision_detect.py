@@ -1,84 +1,147 @@
 #!/usr/bin/env python3
-"""Marker detection on rendered 640x480 frames with ground truth: rate, errors, fps (one core).
+"""Marker detection on photographed 640x480 frames of the printed markers: found, errors, bias,
+wrong identities and fps on one core, per marker size and condition, acquisition and tracking apart.
 
-For ORB and ArUco, 4 and 6 markers of 40 px and of 30 px (an e-puck's 74 mm body at 2.5 mm/px), at
-several noise and blur levels; ORB is measured both tracking (window around the previous pose) and
-acquiring (no prediction: windows around marker-like blobs). ``--snapshot PNG`` writes one annotated
-frame instead (docs/vision_frame.png).
+The frames and the scoring are ``iocs_vision.evaluation`` (the same as tests/iocs_vision/test_detect.py):
+the PNGs of ``iocs-markers`` imaged like a camera would, at 20, 40, 80 and 120 px, random headings,
+every frame a new scene. Acquisition: no prediction; tracking: predictions within a tenth of a
+side of the truth (a tracker's previous pose). fps is CPU time of the detecting thread with
+``cv2.setNumThreads(1)``: one core, and less sensitive to a loaded machine than wall time.
+
+    bench/vision_detect.py [--frames 64] [--sizes 20,40,80,120] [--compare-with GIT_REF] [--aruco]
+    bench/vision_detect.py --snapshot docs/vision_frame.png
+
+``--compare-with REF`` also runs the ORB detector of that commit (its detect.py and markers.py, read
+with ``git show``) on the same frames, so old and new are measured in one run.
 """
 
 from __future__ import annotations
 
-import itertools
+import argparse
+import functools
+import importlib
 import math
+import subprocess
 import sys
-import time
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from iocs_vision.calibration import FloorCalibration
 from iocs_vision.detect import ArucoDetector, OrbDetector
-from iocs_vision.markers import aruco_template, orb_template
+from iocs_vision.evaluation import CONDITIONS, Score, Trial, printed_markers, score_frames, trial_frames
+from iocs_vision.markers import main as markers_main
+from iocs_vision.markers import orb_template
 from iocs_vision.render import Look, annotate, render
 
-ARENA = FloorCalibration.for_arena(640, 480, 0.0025)
-MPP = 0.0025
+REPO = Path(__file__).resolve().parents[1]
 
 
-def scenes(n: int, count: int, rng: np.random.Generator) -> list[np.ndarray]:
-    out = []
-    while len(out) < count:
-        poses = np.column_stack([rng.uniform(0.15, 1.45, n), rng.uniform(0.15, 1.05, n),
-                                 rng.uniform(-math.pi, math.pi, n)])
-        if min(np.hypot(*(poses[i, :2] - poses[j, :2])) for i in range(n) for j in range(i)) > 0.16:
-            out.append(poses)
-    return out
+@functools.lru_cache(maxsize=1)
+def old_modules(ref: str) -> tuple[Any, Any]:
+    """detect.py and markers.py of commit ``ref``, imported as package iocs_vision_old."""
+    package = Path(tempfile.mkdtemp(prefix='iocs_vision_old_')) / 'iocs_vision_old'
+    package.mkdir()
+    (package / '__init__.py').write_text('')
+    for name in ('detect', 'markers'):
+        source = subprocess.run(['git', '-C', str(REPO), 'show', f'{ref}:src/iocs_vision/iocs_vision/{name}.py'],
+                                check=True, capture_output=True, text=True).stdout
+        (package / f'{name}.py').write_text(source.replace('iocs_vision.', 'iocs_vision_old.'))
+    sys.path.insert(0, str(package.parent))
+    try:
+        return importlib.import_module('iocs_vision_old.detect'), importlib.import_module('iocs_vision_old.markers')
+    finally:
+        sys.path.pop(0)
+
+
+def old_orb(ref: str, side: int, agents: int) -> Callable[..., Any]:
+    """The ORB detector of commit ``ref`` for ``agents`` markers of ``side`` px (its own templates)."""
+    detect, markers = old_modules(ref)
+    try:
+        return detect.OrbDetector(agents, side).detect
+    except TypeError:  # before issue 13: OrbDetector(templates)
+        return detect.OrbDetector([markers.orb_template(i, side) for i in range(agents)]).detect
+
+
+def row(name: str, side: int, agents: int, condition: str, score: Score) -> str:
+    s = score.summary()
+    bias = max(abs(s[k]) for k in ('bias_u', 'bias_v', 'bias_x', 'bias_y'))
+    return (f'| {name} | {side} | {agents} | {condition} | {s["found"]:.1%} | {s["position_p50"]:.3f} / '
+            f'{s["position_p95"]:.3f} | {s["heading_p50"]:.4f} / {s["heading_p95"]:.4f} | {bias:.3f} '
+            f'({s["bias_u"]:+.3f}, {s["bias_v"]:+.3f}; {s["bias_x"]:+.3f}, {s["bias_y"]:+.3f}) | '
+            f'{score.wrong_marker} | {score.frames} | {s["fps"]:.0f} |')
 
 
 def snapshot(path: str) -> None:
     """One annotated frame: six 30 px ORB markers (two touching), noise 8, blur 5, found without a prediction."""
+    arena = FloorCalibration.for_arena(640, 480, 0.0025)
     templates = [orb_template(i, 30) for i in range(6)]
     poses = np.array([[0.40, 0.35, 0.3], [0.475, 0.36, 2.0], [1.0, 0.8, -2.0], [1.25, 0.3, 1.5], [0.5, 0.9, 3.0],
                       [1.4, 1.0, -0.7]])
-    frame, _ = render(poses, templates, ARENA, look=Look(noise=8, blur=5, gradient=40), rng=np.random.default_rng(3))
-    hits = OrbDetector(templates).detect(frame)
+    frame, _ = render(poses, templates, arena, look=Look(noise=8, blur=5, gradient=40), rng=np.random.default_rng(3))
+    hits = OrbDetector(6, 30).detect(frame)
     cv2.imwrite(path, annotate(frame, hits, 30, len(templates)))
     print(f'wrote {path}: found {sorted(hits)}')
 
 
 def main() -> None:
-    if len(sys.argv) == 3 and sys.argv[1] == '--snapshot':
-        snapshot(sys.argv[2])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--frames', type=int, default=64, help='frames per size and condition')
+    parser.add_argument('--sizes', default='20,40,80,120')
+    parser.add_argument('--conditions', default=','.join(CONDITIONS))
+    parser.add_argument('--compare-with', metavar='GIT_REF', help='also run the ORB detector of this commit')
+    parser.add_argument('--aruco', action='store_true', help='also run ArUco on printed tags')
+    parser.add_argument('--no-tracking', action='store_true')
+    parser.add_argument('--snapshot', metavar='PNG', help='write one annotated frame instead')
+    args = parser.parse_args()
+    if args.snapshot:
+        snapshot(args.snapshot)
         return
     cv2.setNumThreads(1)
-    print('detector       px  N  noise blur  found   pos p50/p95 [px] ([mm])   heading p50/p95 [rad]   fps')
-    variants = (('orb', True), ('orb', False), ('aruco', False))
-    for (kind, track), side, n in itertools.product(variants, (40, 30), (4, 6)):
-        templates = [orb_template(i, side) if kind == 'orb' else aruco_template(i, side) for i in range(n)]
-        detector = OrbDetector(templates) if kind == 'orb' else ArucoDetector(n)
-        for noise, blur in ((0, 0), (4, 0), (8, 5), (15, 9)):
-            rng = np.random.default_rng(7)
-            pos, head, found, total, spent = [], [], 0, 0, 0.0
-            for poses in scenes(n, 40, rng):
-                frame, truth = render(poses, templates, ARENA, look=Look(noise=noise, blur=blur, gradient=40),
-                                      rng=rng)
-                predictions = {i: (truth[i, 0] + 3, truth[i, 1] - 3) for i in range(n)} if track else None
-                start = time.perf_counter()
-                hits = detector.detect(frame, predictions)
-                spent += time.perf_counter() - start
-                for i in range(n):
-                    total += 1
-                    if i in hits:
-                        found += 1
-                        pos.append(math.hypot(hits[i].u - truth[i, 0], hits[i].v - truth[i, 1]))
-                        head.append(abs(math.remainder(hits[i].heading - truth[i, 2], 2 * math.pi)))
-            name = f'{kind}{" track" if track else (" acquire" if kind == "orb" else "")}'
-            p50, p95 = (np.percentile(pos, 50), np.percentile(pos, 95)) if pos else (math.nan, math.nan)
-            h50, h95 = (np.percentile(head, 50), np.percentile(head, 95)) if head else (math.nan, math.nan)
-            print(f'{name:14s} {side:2d} {n:2d} {noise:5d} {blur:4d}  {found / total:6.1%}  {p50:5.2f}/{p95:5.2f} '
-                  f'({p50 * MPP * 1e3:4.1f}/{p95 * MPP * 1e3:4.1f})     {h50:.4f}/{h95:.4f}        '
-                  f'{40 / spent:5.0f}')
+    sizes = [int(s) for s in args.sizes.split(',')]
+    conditions = args.conditions.split(',')
+    with tempfile.TemporaryDirectory() as out:
+        for kind in ('orb', 'aruco'):
+            markers_main(['--agents', '6', '--size-mm', '50', '--kind', kind, '--output', out])
+        prints = {kind: printed_markers(out, kind, 6, 50.0) for kind in ('orb', 'aruco')}
+    print('Photographed 640x480 frames of the printed markers (iocs_vision.evaluation); every frame a new scene.')
+    print('errors in px and rad; bias: largest |mean signed error| (image u, v; marker x, y) [px]; '
+          'wrong: poses on another robot\'s marker; fps: CPU time of one thread (one core).\n')
+    print('| detector | px | N | condition | found | position p50 / p95 | heading p50 / p95 | bias (u, v; x, y) '
+          '| wrong | frames | fps |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    totals: dict[str, Score] = {}
+    for side in sizes:
+        agents = 6 if side <= 80 else 4
+        detectors: list[tuple[str, Callable[..., Any], str]] = [('orb acquire', OrbDetector(agents, side).detect,
+                                                                 'orb')]
+        if not args.no_tracking:
+            detectors.append(('orb track', OrbDetector(agents, side).detect, 'orb'))
+        if args.compare_with:
+            detectors.append((f'orb@{args.compare_with} acquire', old_orb(args.compare_with, side, agents), 'orb'))
+            if not args.no_tracking:
+                detectors.append((f'orb@{args.compare_with} track', old_orb(args.compare_with, side, agents), 'orb'))
+        if args.aruco:
+            detectors.append(('aruco', ArucoDetector(agents).detect, 'aruco'))
+        for condition in conditions:
+            trial = Trial('orb', side, agents, CONDITIONS[condition], args.frames, seed=13)
+            frames = {kind: list(trial_frames(trial, prints[kind])) for kind in {k for _, _, k in detectors}}
+            for name, detect, kind in detectors:
+                score = score_frames(detect, frames[kind], side, track=name.endswith('track'))
+                totals[name] = totals.get(name, Score()).merge(score)
+                print(row(name, side, agents, condition, score), flush=True)
+    print('\nAll sizes and conditions:\n')
+    for name, score in totals.items():
+        s = score.summary()
+        print(f'- {name}: {score.frames} frames, {s["found"]:.2%} found, {score.wrong_marker} on another robot\'s '
+              f'marker, {score.wrong_heading} with a wrong heading, {score.spurious} where no marker is; '
+              f'median {s["position_p50"]:.3f} px, {s["heading_p50"]:.4f} rad; {s["fps"]:.0f} fps')
+    if math.isnan(totals[next(iter(totals))].fps):
+        sys.exit(1)
 
 
 if __name__ == '__main__':

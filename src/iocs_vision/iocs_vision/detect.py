@@ -1,26 +1,47 @@
 """Marker detectors, pure (no ROS): grey frame -> pixel pose of every agent that is seen.
 
-Both detectors return ``{agent: Detection}`` with the centre ``(u, v)`` [px] and the image heading
-(the marker's +x axis points along ``(cos a, -sin a)`` in the image); agents not found are absent,
-never stale. :class:`OrbDetector` is the paper's method as measured in vision.md: ORB on templates
-pre-scaled to their image size, Hamming kNN with a ratio test, a 4-DoF similarity fit (RANSAC)
-template -> frame; it searches a region of interest around each predicted pixel pose, and acquires
-or re-acquires the others in windows around marker-like blobs (:func:`marker_candidates`: a marker is
-a patch of high local contrast on a smoother floor). :class:`ArucoDetector` uses OpenCV's ArUco tags.
+Both detectors return ``{agent: Detection}`` with the centre ``(u, v)`` [px, OpenCV's pixel-centre
+convention] and the image heading (the marker's +x axis points along ``(cos a, -sin a)`` in the
+image); agents not found are absent, never stale.
+
+:class:`OrbDetector` is the paper's method (vision.md), made to hold at any marker size and never
+to report a robot on another robot's marker:
+
+1. Windows: around each predicted pixel pose (tracking), and around marker-like blobs for the
+   others (acquisition; :func:`marker_candidates`: high local contrast on a smoother floor).
+2. Scale: each window is resampled so that a marker of the expected side (``marker_px``, from the
+   calibration) is ``CANONICAL`` px, and ORB runs with settings made for that size on templates of
+   that size; keypoints from ORB's pyramid levels are mapped back with the half-pixel correction
+   that OpenCV leaves out (:func:`keypoint_positions`).
+3. Hamming kNN with a ratio test against every agent's template at once, a 4-DoF similarity fit
+   (RANSAC) per agent, accepted only at a plausible scale.
+4. Refinement: the fit is refined by direct alignment of the template (inverse-compositional
+   Gauss-Newton, affine, normalised intensities), which gives sub-pixel centre and heading.
+5. Identity: the aligned patch is compared (normalised cross-correlation) with every agent's
+   template at all four quarter turns. It must match its own template at the fitted heading, well
+   enough and clearly better than anything else; a hypothesis that matches another (agent, turn)
+   clearly better is re-aligned as that one; anything in between is ambiguous and dropped. Two
+   robots are never reported on the same marker.
+
+:class:`ArucoDetector` uses OpenCV's ArUco tags behind the same interface.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from iocs_vision.markers import ARUCO_DICTIONARY
+from iocs_vision.markers import ARUCO_DICTIONARY, ORB_BORDER, orb_template
 
 Frame = NDArray[np.uint8]
+
+CANONICAL = 40  # px: ORB, the templates and the alignment work on windows where a marker is this big
 
 
 @dataclass(frozen=True)
@@ -28,7 +49,7 @@ class Detection:
     u: float
     v: float
     heading: float  # image heading [rad]
-    score: float  # inliers (ORB) or 1 (ArUco)
+    score: float  # normalised cross-correlation with the template (ORB) or 1 (ArUco)
 
 
 def check_frame(frame: object, size: tuple[int, int] | None = None) -> Frame:
@@ -44,135 +65,465 @@ def check_frame(frame: object, size: tuple[int, int] | None = None) -> Frame:
     return frame
 
 
-def marker_candidates(frame: Frame, marker_px: int, max_candidates: int = 16) -> list[tuple[int, int, int, int]]:
-    """Windows ``(x0, y0, x1, y1)`` [px] of the frame that may hold markers, largest blob first.
+def marker_candidates(frame: Frame, marker_px: float, max_candidates: int = 24) -> list[tuple[int, int, int, int]]:
+    """Windows ``(x0, y0, x1, y1)`` [px] of the frame that may hold markers, the most marker-like first.
 
     Local variance over a third of the marker side, thresholded well above the floor's (median)
-    variance; each connected blob of at least a quarter marker gives its bounding box grown by half a
-    marker. Touching markers give one window holding both. Full-frame ORB spends its keypoints on
-    the floor's noise and found 64-83 % of 6 markers (bench/vision_detect.py); these windows let the
-    tracker's ORB look only where something is.
+    variance, on a frame reduced so that a marker is about 10 px (the cost does not grow with the
+    marker); each connected blob of at least a quarter marker gives its bounding box grown by
+    :func:`candidate_margin`. Blobs of about one marker's area come first, then larger ones (touching markers give
+    one window holding both). Full-frame ORB spends its keypoints on the floor's noise; these
+    windows let ORB look only where something is.
     """
-    f = frame.astype(np.float32)
-    k = max(3, marker_px // 3)
-    mean = cv2.boxFilter(f, -1, (k, k))
-    variance = cv2.boxFilter(f * f, -1, (k, k)) - mean * mean
-    threshold = max(200.0, 10.0 * float(np.median(variance[::4, ::4])))
+    reduce = max(1, int(round(marker_px / 10)))
+    small = frame if reduce == 1 else cv2.resize(frame, (frame.shape[1] // reduce, frame.shape[0] // reduce),
+                                                 interpolation=cv2.INTER_AREA)
+    side = marker_px / reduce
+    k = max(3, int(round(side / 3)))
+    mean = cv2.boxFilter(small, cv2.CV_32F, (k, k))
+    variance = cv2.sqrBoxFilter(small, cv2.CV_32F, (k, k)) - mean * mean
+    sample = variance[::2, ::2].ravel()
+    threshold = max(200.0, 10.0 * float(np.partition(sample, sample.size // 2)[sample.size // 2]))
     mask = (variance > threshold).astype(np.uint8)
     count, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    min_area = (marker_px // 2) ** 2
-    blobs = sorted((int(st[cv2.CC_STAT_AREA]), int(st[0]), int(st[1]), int(st[2]), int(st[3]))
-                   for st in stats[1:count] if st[cv2.CC_STAT_AREA] >= min_area)[::-1]
+    min_area = (side / 2) ** 2
+    one = (side + k) ** 2  # a single marker's blob: the marker grown by the variance window
+    blobs = [(abs(math.log(st[cv2.CC_STAT_AREA] / one)), int(st[0]), int(st[1]), int(st[2]), int(st[3]))
+             for st in stats[1:count] if st[cv2.CC_STAT_AREA] >= min_area]
+    blobs.sort()
     height, width = frame.shape[:2]
-    grow = marker_px // 2 + 4
-    return [(max(0, x - grow), max(0, y - grow), min(width, x + w + grow), min(height, y + h + grow))
-            for _area, x, y, w, h in blobs[:max_candidates]]
+    grow = candidate_margin(marker_px)
+    return [(max(0, x * reduce - grow), max(0, y * reduce - grow), min(width, (x + w) * reduce + grow),
+             min(height, (y + h) * reduce + grow)) for _fit, x, y, w, h in blobs[:max_candidates]]
+
+
+def candidate_margin(marker_px: float) -> int:
+    """Floor around a blob's bounding box in a candidate window [px]: ORB needs a border."""
+    return int(marker_px // 4) + 6
+
+
+def keypoint_positions(keypoints: list, image_size: tuple[int, int], scale_factor: float) -> NDArray[np.float64]:
+    """Positions (n, 2) [px] of ORB keypoints in the image ORB ran on, with the pyramid mapped exactly.
+
+    OpenCV reports a keypoint found at integer position p of pyramid level L (an image resized by
+    1/s_L, rounded to whole pixels) as p * s_L; the same point in the full image is
+    (p + 0.5) * (W / W_L) - 0.5 (resize maps pixel centres, not corners). Without this, keypoints
+    of level L are biased by about -(s_L - 1) / 2 px on both axes.
+    """
+    width, height = image_size
+    if not keypoints:
+        return np.empty((0, 2))
+    points = np.array([kp.pt for kp in keypoints], dtype=np.float64)
+    levels = np.array([kp.octave & 0xFF for kp in keypoints])
+    s = np.float32(scale_factor) ** levels.astype(np.float32)
+    inv = np.float32(1.0) / s
+    level_w = np.rint(np.float32(width) * inv).astype(np.float64)
+    level_h = np.rint(np.float32(height) * inv).astype(np.float64)
+    s = s.astype(np.float64)
+    points[:, 0] = (points[:, 0] / s + 0.5) * (width / level_w) - 0.5
+    points[:, 1] = (points[:, 1] / s + 0.5) * (height / level_h) - 0.5
+    return points
+
+
+# Template coordinates of a marker turned k quarter turns (np.rot90(template, k)): warp @ Q^k.
+_QUARTER_TURNS = [np.linalg.matrix_power(np.array([[0.0, 1.0], [-1.0, 0.0]]), k) for k in range(4)]
+
+
+def _normalised(patch: NDArray[np.float32], mask: NDArray[np.bool_]) -> NDArray[np.float64] | None:
+    values = patch[mask].astype(np.float64)
+    values -= values.mean()
+    norm = float(np.linalg.norm(values))
+    return values / norm if norm > 1e-6 else None
 
 
 class OrbDetector:
-    """ORB template matching with tracking.
+    """ORB marker detection with scale normalisation, sub-pixel alignment and an identity check.
 
     Args:
-        templates: one grey template per agent, at the size the marker has in the image [px].
-        roi: side of the tracking window around a predicted position [px].
+        num_agents: templates 0 .. num_agents - 1 (iocs_vision.markers.orb_template).
+        marker_px: the markers' expected side in the image [px] (calibration and marker size),
+            20-120 px measured; markers 0.8-1.25 times as big are found.
+        roi: side of the tracking window around a predicted position [marker sides].
         min_inliers: matches that must agree on the similarity fit.
-        min_correlation: normalised cross-correlation between the template and the frame at the
-            fitted pose that a fit must reach (rejects fits to the floor's noise or a wrong marker;
-            correct fits score 0.7-0.95 under moderate noise and blur).
+        min_correlation: normalised cross-correlation of the aligned patch with its template that a
+            detection must reach (correct ones score 0.8-0.99; the floor and half-seen markers less).
+        min_margin: how much better the patch must match its own template at the fitted heading
+            than any other agent's template or any other quarter turn.
     """
 
     _PAD = 12  # px of floor around a template, so that ORB finds keypoints at its edges
+    _SCALES = (0.8, 1.25)  # plausible marker size / expected size
+    _BLUR = 0.8  # px (canonical): least Gaussian blur of the alignment templates
+    _CAMERA_BLUR = 0.5  # px (frame): a camera's own softness, which upsampled small markers show enlarged
+    _RIVAL_GAP = 0.35  # bank entries this close to a hypothesis's correlation are aligned as rivals
 
-    def __init__(self, templates: list[Frame], roi: int = 120, min_inliers: int = 4, ratio: float = 0.8,
-                 min_correlation: float = 0.5) -> None:
-        self.orb = cv2.ORB_create(nfeatures=400, scaleFactor=1.2, nlevels=4, edgeThreshold=9, patchSize=9,
-                                  fastThreshold=10)
-        self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+    def __init__(self, num_agents: int, marker_px: float, roi: float = 3.0, min_inliers: int = 5,
+                 ratio: float = 0.8, min_correlation: float = 0.7, min_margin: float = 0.2,
+                 template_features: int = 400, window_features: int = 80, levels: int = 4,
+                 canonical: int = CANONICAL) -> None:
+        if num_agents < 1:
+            raise ValueError(f'need at least one agent, got {num_agents}')
+        if not (math.isfinite(marker_px) and marker_px >= 12):
+            raise ValueError(f'marker side must be at least 12 px, got {marker_px}')
+        self.num_agents = num_agents
+        self.marker_px = float(marker_px)
+        self.side = canonical
+        self.scale = canonical / self.marker_px  # frame px -> canonical px
         self.roi = roi
         self.min_inliers = min_inliers
         self.ratio = ratio
         self.min_correlation = min_correlation
-        self.templates = [np.asarray(t, dtype=np.uint8) for t in templates]
-        self.models = []
-        self.marker_px = max(t.shape[0] for t in templates) if templates else 0
-        for i, template in enumerate(templates):
-            pad = self._PAD
-            padded = cv2.copyMakeBorder(template, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=150)
-            keypoints, descriptors = self.orb.detectAndCompute(padded, None)
-            if descriptors is None or len(keypoints) < min_inliers:
-                raise ValueError(f'template of agent {i} has too few ORB features ({len(keypoints)})')
-            points = np.array([k.pt for k in keypoints], dtype=np.float32)
-            centre = np.array([(padded.shape[1] - 1) / 2, (padded.shape[0] - 1) / 2], dtype=np.float32)
-            self.models.append((points, descriptors, centre))
+        self.min_margin = min_margin
+        self.scale_factor = 1.2
+        self.template_features = template_features
+        self.window_features = window_features
+        self.orb = cv2.ORB_create(nfeatures=template_features, scaleFactor=self.scale_factor, nlevels=levels,
+                                  edgeThreshold=9, patchSize=9, fastThreshold=10)
+        self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        # Detections dropped, by reason: ambiguous (identity not clear), conflict (two robots on one
+        # marker), duplicate (one robot at two places).
+        self.dropped: Counter[str] = Counter()
+        self._banned: set[int] = set()
+        side = canonical
+        self.centre = (side - 1) / 2
+        points, descriptors, owners = [], [], []
+        templates = []
+        blur = math.hypot(self._BLUR, self._CAMERA_BLUR * self.scale)
+        for agent in range(num_agents):
+            template = orb_template(agent, side)
+            padded = cv2.copyMakeBorder(template, self._PAD, self._PAD, self._PAD, self._PAD, cv2.BORDER_CONSTANT,
+                                        value=150)
+            keypoints, des = self.orb.detectAndCompute(padded, None)
+            if des is None or len(keypoints) < min_inliers:
+                raise ValueError(f'template of agent {agent} has too few ORB features')
+            # Template keypoints relative to the marker's centre.
+            points.append((keypoint_positions(keypoints, padded.shape[::-1], self.scale_factor)
+                           - (self._PAD + self.centre)).astype(np.float32))
+            descriptors.append(des)
+            owners.append(np.full(len(keypoints), agent))
+            templates.append(cv2.GaussianBlur(template.astype(np.float32), (0, 0), blur))
+        self.model_points = np.vstack(points)
+        if not len(self.model_points):
+            raise ValueError('no template features')
+        self.model_descriptors = np.vstack(descriptors)
+        self.model_owner = np.concatenate(owners)
+        ends = np.cumsum([len(o) for o in owners])
+        self.model_rows = [slice(int(end - len(o)), int(end)) for o, end in zip(owners, ends, strict=True)]
+        # Alignment on the template's interior (its outer pixel ring mixes with the floor).
+        self.mask = np.zeros((side, side), dtype=bool)
+        self.mask[1:-1, 1:-1] = True
+        ys, xs = np.nonzero(self.mask)
+        self._xs, self._ys = xs - self.centre, ys - self.centre
+        self.aligners = [self._aligner(t) for t in templates]
+        # Identity bank: every agent at every quarter turn (np.rot90: a quarter turn counter-clockwise),
+        # compared on the cell grid only: the black frame, common to all, would only raise every score.
+        grid = int(math.floor(ORB_BORDER * side)) + 1
+        self.identity_mask = np.zeros((side, side), dtype=bool)
+        self.identity_mask[grid:side - grid, grid:side - grid] = True
+        bank = []
+        for template in templates:
+            for turn in range(4):
+                vector = _normalised(np.rot90(template, turn), self.identity_mask)
+                bank.append(vector if vector is not None else np.zeros(int(self.identity_mask.sum())))
+        self.bank = np.array(bank)
+        # A rotation-invariant marker: every template at every heading, averaged inside the inscribed
+        # circle (outside it: that mean, so it adds nothing to the correlation). It finds a
+        # marker's centre where ORB finds no keypoints (small markers under blur).
+        mean_template = np.zeros((side, side), dtype=np.float64)
+        for template in templates:
+            for angle in range(0, 360, 5):
+                turn = cv2.getRotationMatrix2D((self.centre, self.centre), angle, 1.0)
+                mean_template += cv2.warpAffine(template, turn, (side, side), flags=cv2.INTER_LINEAR,
+                                                borderMode=cv2.BORDER_REPLICATE)
+        yy, xx = np.mgrid[0:side, 0:side] - self.centre
+        disc = xx * xx + yy * yy <= (0.5 * side - 1) ** 2
+        mean_template[~disc] = mean_template[disc].mean()
+        self.rotation_free = mean_template.astype(np.float32)
+        self.search_angles = np.radians(np.arange(0.0, 90.0, 6.0))
 
-    def detect(self, frame: Frame, predictions: dict[int, tuple[float, float]] | None = None) -> dict[int, Detection]:
-        """Every agent found; ``predictions`` (pixel centres) restrict the search to windows."""
+    def _aligner(self, template: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+        """Precomputed inverse-compositional Gauss-Newton terms of one template (interior pixels)."""
+        gy, gx = np.gradient(template.astype(np.float64))
+        values = template[self.mask].astype(np.float64)
+        mean, std = values.mean(), values.std()
+        tn = (values - mean) / std
+        gx, gy = gx[self.mask] / std, gy[self.mask] / std
+        x, y = self._xs, self._ys
+        # Similarity warp [[1 + p0, -p1, p2], [p1, 1 + p0, p3]]: its Jacobian at p = 0.
+        steepest = np.column_stack([gx * x + gy * y, gy * x - gx * y, gx, gy])
+        descent = np.linalg.inv(steepest.T @ steepest) @ steepest.T
+        # One product per step: rows of H^-1 J^T and a row of ones (the patch's sum); with the
+        # patch's mean m and deviation s, a step is (H^-1 J^T v - m H^-1 J^T 1) / s - H^-1 J^T tn.
+        rows = np.vstack([descent, np.ones(len(tn))]).astype(np.float32)
+        return rows, np.concatenate([descent.sum(axis=1), descent @ tn])
+
+    def detect(self, frame: Frame, predictions: Mapping[int, tuple[float, float]] | None = None
+               ) -> dict[int, Detection]:
+        """Every agent found; ``predictions`` (pixel centres) are searched first, in windows."""
         frame = check_frame(frame)
-        found: dict[int, Detection] = {}
-        todo = set(range(len(self.models)))
+        accepted: dict[int, Detection] = {}
+        self._banned: set[int] = set()  # agents seen at two places in this frame
         if predictions:
-            half = self.roi // 2
+            half = self.roi * self.marker_px / 2
             for agent, (u, v) in predictions.items():
-                if agent not in todo:
+                if agent in accepted or agent in self._banned or not 0 <= agent < self.num_agents:
                     continue
-                x0, y0 = int(max(0, u - half)), int(max(0, v - half))
-                window = frame[y0:int(v + half), x0:int(u + half)]
-                if window.shape[0] < 16 or window.shape[1] < 16:
+                if not (math.isfinite(u) and math.isfinite(v)):
                     continue
-                kp, des = self.orb.detectAndCompute(window, None)
-                hit = self._fit(frame, agent, kp, des, (x0, y0))
-                if hit is not None:
-                    found[agent] = hit
-                    todo.discard(agent)
-        if todo:
-            taken = [(d.u, d.v) for d in found.values()]
+                window = (int(max(0, u - half)), int(max(0, v - half)), int(min(frame.shape[1], u + half + 1)),
+                          int(min(frame.shape[0], v + half + 1)))
+                self._search(frame, window, accepted, only=agent)
+        if len(accepted) < self.num_agents:
+            margin = 2 * candidate_margin(self.marker_px)
             for x0, y0, x1, y1 in marker_candidates(frame, self.marker_px):
-                if not todo:
+                if len(accepted) == self.num_agents:
                     break
-                single = max(x1 - x0, y1 - y0) <= 2.5 * self.marker_px
-                if single and any(x0 <= u < x1 and y0 <= v < y1 for u, v in taken):
+                single = max(x1 - x0, y1 - y0) - margin <= 2.1 * self.marker_px  # the blob of one marker
+                if single and any(x0 <= d.u < x1 and y0 <= d.v < y1 for d in accepted.values()):
                     continue  # the blob of a marker found already
-                kp, des = self.orb.detectAndCompute(frame[y0:y1, x0:x1], None)
-                for agent in sorted(todo):
-                    hit = self._fit(frame, agent, kp, des, (x0, y0))
-                    if hit is not None:
-                        found[agent] = hit
-                        taken.append((hit.u, hit.v))
-                        todo.discard(agent)
+                self._search(frame, (x0, y0, x1, y1), accepted, single=single)
+        return accepted
+
+    def _search(self, frame: Frame, window: tuple[int, int, int, int], accepted: dict[int, Detection],
+                only: int | None = None, single: bool = False) -> None:
+        """Find markers in one window of the frame and add them to ``accepted``; ``single``: the
+        window holds at most one marker (stop at the first one found)."""
+        x0, y0, x1, y1 = window
+        width, height = x1 - x0, y1 - y0
+        if width < 8 or height < 8:
+            return
+        out_w, out_h = max(8, int(round(width * self.scale))), max(8, int(round(height * self.scale)))
+        crop = frame[y0:y1, x0:x1]
+        interpolation = cv2.INTER_AREA if self.scale < 1 else cv2.INTER_LINEAR
+        canonical = cv2.resize(crop, (out_w, out_h), interpolation=interpolation)
+        # canonical pixel c <-> frame pixel x0 + (c + 0.5) * r - 0.5 (resize maps pixel centres)
+        to_frame = (width / out_w, height / out_h, x0, y0)
+        # Keypoints in proportion to the window's area (ORB keeps the strongest): about
+        # ``window_features`` per marker-sized window, the rest would be the floor's noise.
+        self.orb.setMaxFeatures(int(max(self.window_features,
+                                        self.window_features * out_w * out_h / (2.2 * self.side) ** 2)))
+        keypoints, descriptors = self.orb.detectAndCompute(canonical, None)
+        image = canonical.astype(np.float32)
+        if not self._match_keypoints(image, keypoints, descriptors, to_frame, accepted, only, single) and (
+                single or only is not None):
+            self._search_without_keypoints(image, to_frame, accepted, only)
+
+    def _match_keypoints(self, image: NDArray[np.float32], keypoints: list, descriptors: NDArray | None,
+                         to_frame: tuple[float, float, int, int], accepted: dict[int, Detection], only: int | None,
+                         single: bool) -> bool:
+        """ORB hypotheses of one window, verified; True if a marker was accepted."""
+        if descriptors is None or len(keypoints) < self.min_inliers:
+            return False
+        out_w, out_h = image.shape[1], image.shape[0]
+        found = False
+        points = keypoint_positions(keypoints, (out_w, out_h), self.scale_factor)
+        # For every template keypoint its two nearest window keypoints; the ratio test is among
+        # the window's keypoints, as with one template at a time.
+        rows = self.model_rows[only] if only is not None else slice(None)
+        distance, nearest = cv2.batchDistance(self.model_descriptors[rows], descriptors, -1,
+                                              normType=cv2.NORM_HAMMING, K=min(2, len(keypoints)))
+        if distance.shape[1] == 2:
+            good = distance[:, 0] < self.ratio * distance[:, 1]
+        else:
+            good = np.ones(len(distance), dtype=bool)
+        query = np.flatnonzero(good) + (rows.start if only is not None else 0)
+        train = nearest[good, 0]
+        owners = self.model_owner[query]
+        counts = np.bincount(owners, minlength=self.num_agents)
+        for agent in np.argsort(-counts, kind='stable'):
+            if counts[agent] < self.min_inliers:
+                break
+            if only is not None and agent != only:
+                continue
+            chosen = owners == agent
+            src = self.model_points[query[chosen]]
+            dst = points[train[chosen]].astype(np.float32)
+            fit, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=2.0,
+                                                       maxIters=200, confidence=0.99)
+            if fit is None or inliers is None or int(inliers.sum()) < self.min_inliers:
+                continue
+            if not self._SCALES[0] < math.hypot(fit[0, 0], fit[1, 0]) < self._SCALES[1]:
+                continue
+            if self._verify(image, int(agent), fit.astype(np.float64), to_frame, accepted):
+                found = True
+                if single or only is not None:
+                    break
         return found
 
-    def _fit(self, frame: Frame, agent: int, keypoints: list, descriptors: NDArray | None,
-             offset: tuple[int, int]) -> Detection | None:
-        if descriptors is None or len(keypoints) < self.min_inliers:
-            return None
-        points, model_des, centre = self.models[agent]
-        pairs = self.matcher.knnMatch(model_des, descriptors, k=2)
-        good = [m for m, *rest in (p for p in pairs if p) if not rest or m.distance < self.ratio * rest[0].distance]
-        if len(good) < self.min_inliers:
-            return None
-        src = points[[m.queryIdx for m in good]]
-        dst = np.array([keypoints[m.trainIdx].pt for m in good], dtype=np.float32) + np.float32(offset)
-        fit, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=2.0,
-                                                   maxIters=500, confidence=0.995)
-        if fit is None or inliers is None or int(inliers.sum()) < self.min_inliers:
-            return None
-        scale = math.hypot(fit[0, 0], fit[1, 0])
-        if not 0.8 < scale < 1.25:  # templates are pre-scaled to the markers' image size
-            return None
-        if self._correlation(frame, agent, fit) < self.min_correlation:
-            return None
-        u, v = fit @ np.array([centre[0], centre[1], 1.0])
-        return Detection(float(u), float(v), -math.atan2(fit[1, 0], fit[0, 0]), float(inliers.sum()))
+    def _search_without_keypoints(self, image: NDArray[np.float32], to_frame: tuple[float, float, int, int],
+                                  accepted: dict[int, Detection], only: int | None) -> bool:
+        """A window of one marker without usable keypoints: its centre from the rotation-invariant
+        template, its heading and identity from the identity bank at headings 6 degrees apart,
+        then the same alignment and identity check as an ORB hypothesis."""
+        side = self.side
+        if image.shape[0] < side + 2 or image.shape[1] < side + 2:
+            return False
+        response = cv2.matchTemplate(image, self.rotation_free, cv2.TM_CCOEFF_NORMED)
+        _, peak, _, (px, py) = cv2.minMaxLoc(response)
+        if peak < 0.1:  # no marker-like centre at all (the bank and the alignment check the rest)
+            return False
+        cx, cy = float(px) + self.centre, float(py) + self.centre
+        if 0 < px < response.shape[1] - 1 and 0 < py < response.shape[0] - 1:  # sub-pixel: parabola through 3
+            left, mid, right = response[py, px - 1:px + 2]
+            cx += 0.5 * (left - right) / max(left - 2 * mid + right, -1e9) if left - 2 * mid + right < 0 else 0.0
+            up, down = response[py - 1, px], response[py + 1, px]
+            cy += 0.5 * (up - down) / (up - 2 * mid + down) if up - 2 * mid + down < 0 else 0.0
+        best, best_warp = -1.0, None
+        rows = slice(4 * only, 4 * only + 4) if only is not None else slice(None)
+        for angle in self.search_angles:
+            c, s_ = math.cos(angle), math.sin(angle)
+            warp = np.array([[c, s_, cx], [-s_, c, cy]])
+            m = warp.copy()
+            m[:, 2] -= self.centre * (warp[:, 0] + warp[:, 1])
+            patch = cv2.warpAffine(image, m, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_REPLICATE)
+            vector = _normalised(patch, self.identity_mask)
+            if vector is None:
+                continue
+            scores = self.bank[rows] @ vector
+            k = int(np.argmax(scores))
+            if scores[k] > best:
+                best, best_warp, best_k = float(scores[k]), warp, k + (rows.start or 0)
+        if best_warp is None or best < 0.5 * self.min_correlation:
+            return False
+        agent, turn = divmod(best_k, 4)
+        warp = np.hstack([best_warp[:, :2] @ _QUARTER_TURNS[turn], best_warp[:, 2:]])
+        return self._verify(image, agent, warp, to_frame, accepted)
 
-    def _correlation(self, frame: Frame, agent: int, fit: NDArray) -> float:
-        """Normalised cross-correlation of the template with the frame resampled at the fit."""
-        template = self.templates[agent]
-        side = template.shape[0]
-        to_frame = fit.astype(np.float64).copy()
-        to_frame[:, 2] += to_frame[:, :2] @ np.array([self._PAD, self._PAD], dtype=np.float64)  # unpadded coords
-        seen = cv2.warpAffine(frame, to_frame, (template.shape[1], side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_REPLICATE)
-        return float(cv2.matchTemplate(seen, template, cv2.TM_CCOEFF_NORMED)[0, 0])
+    def _verify(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64],
+                to_frame: tuple[float, float, int, int], accepted: dict[int, Detection]) -> bool:
+        """Identify the hypothesis and add it as a detection (or count why it was dropped)."""
+        identified = self.identify(image, agent, warp)
+        if identified is None:
+            return False
+        agent, warp, score, runner_up = identified
+        if score < self.min_correlation:
+            return False
+        if score - runner_up < self.min_margin:
+            self.dropped['ambiguous'] += 1
+            return False
+        return self._accept(agent, warp, score, to_frame, accepted)
+
+    def identify(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64]
+                 ) -> tuple[int, NDArray[np.float64], float, float] | None:
+        """Which marker a hypothesis (``agent``'s template at ``warp``, centred template
+        coordinates -> ``image``) is: (agent, aligned warp, its correlation, the best correlation
+        of anything else), or None if it does not align.
+
+        The hypothesis is aligned and its patch compared with the whole bank (every agent at every
+        quarter turn). Each entry that comes within ``_RIVAL_GAP`` of it is aligned too, so
+        that the comparison is fair (an alignment raises the score of the template it optimises);
+        the best aligned entry is the answer, the next one its runner-up.
+        """
+        aligned = self._align(image, agent, warp)
+        if aligned is None:
+            return None
+        warp, patch = aligned
+        vector = _normalised(patch, self.identity_mask)
+        if vector is None:
+            return None
+        scores = self.bank @ vector
+        own = 4 * agent
+        results = {own: (agent, warp, float(scores[own]))}
+        order = np.argsort(-scores)
+        for entry in order[:4]:
+            entry = int(entry)
+            if entry == own or scores[entry] < scores[own] - self._RIVAL_GAP:
+                continue
+            rival, turn = divmod(entry, 4)
+            start = np.hstack([warp[:, :2] @ _QUARTER_TURNS[turn], warp[:, 2:]])
+            rival_aligned = self._align(image, rival, start)
+            if rival_aligned is None:
+                results[entry] = (rival, start, float(scores[entry]))
+                continue
+            rival_vector = _normalised(rival_aligned[1], self.identity_mask)
+            score = float(self.bank[4 * rival] @ rival_vector) if rival_vector is not None else -1.0
+            results[entry] = (rival, rival_aligned[0], score)
+        ranked = sorted(results.values(), key=lambda r: -r[2])
+        winner = ranked[0]
+        others = [r[2] for r in ranked[1:]]
+        # Entries not re-aligned keep their raw score (all below the hypothesis by the gap).
+        unaligned = [float(scores[k]) for k in range(len(scores)) if k not in results]
+        runner_up = max(others + unaligned) if others or unaligned else -1.0
+        return winner[0], winner[1], winner[2], runner_up
+
+    def _align(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64],
+               iterations: int = 10) -> tuple[NDArray[np.float64], NDArray[np.float32]] | None:
+        """Inverse-compositional Gauss-Newton alignment of ``agent``'s template (a similarity from
+        centred template coordinates to ``image``, as the paper's 4-DoF fit; an affine warp would
+        take a motion blur for a stretch), intensities normalised each step.
+
+        Returns the warp and the image patch warped into the template, or None if the alignment
+        leaves the plausible scales.
+        """
+        rows, constants = self.aligners[agent]
+        offsets, targets = constants[:4], constants[4:]
+        count = rows.shape[1]
+        side = self.side
+        c = self.centre
+        a, b, e = (float(x) for x in warp[0])
+        d_, f_, g = (float(x) for x in warp[1])  # warp = [[a, b, e], [d_, f_, g]]
+        inner = slice(1, side - 1)
+        for _ in range(iterations):
+            m = np.array([[a, b, e - c * (a + b)], [d_, f_, g - c * (d_ + f_)]])
+            patch = cv2.warpAffine(image, m, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                   borderMode=cv2.BORDER_REPLICATE)
+            values = patch[inner, inner].ravel()
+            products = rows @ values
+            mean = float(products[4]) / count
+            variance = float(values @ values) / count - mean * mean
+            if variance < 1e-6:
+                return None
+            p0, p1, p2, p3 = (float(x) for x in (products[:4] - mean * offsets) / math.sqrt(variance) - targets)
+            # w <- w o step^-1, step = [[1 + p0, -p1, p2], [p1, 1 + p0, p3]] (a similarity)
+            alpha, beta = 1.0 + p0, p1
+            norm = alpha * alpha + beta * beta
+            i00, i01, i10, i11 = alpha / norm, beta / norm, -beta / norm, alpha / norm
+            t0, t1 = -(i00 * p2 + i01 * p3), -(i10 * p2 + i11 * p3)
+            a, b, e = a * i00 + b * i10, a * i01 + b * i11, a * t0 + b * t1 + e
+            d_, f_, g = d_ * i00 + f_ * i10, d_ * i01 + f_ * i11, d_ * t0 + f_ * t1 + g
+            if abs(p2) + abs(p3) < 5e-3 and abs(p0) + abs(p1) < 5e-4:
+                break  # steps of < 0.005 px
+        if not self._SCALES[0] < math.sqrt(abs(a * f_ - b * d_)) < self._SCALES[1]:
+            return None
+        m = np.array([[a, b, e - c * (a + b)], [d_, f_, g - c * (d_ + f_)]])
+        patch = cv2.warpAffine(image, m, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_REPLICATE)
+        return np.array([[a, b, e], [d_, f_, g]]), patch
+
+    def _accept(self, agent: int, warp: NDArray[np.float64], score: float, to_frame: tuple[float, float, int, int],
+                accepted: dict[int, Detection]) -> bool:
+        rx, ry, x0, y0 = to_frame
+        u = x0 + (warp[0, 2] + 0.5) * rx - 0.5
+        v = y0 + (warp[1, 2] + 0.5) * ry - 0.5
+        # Heading: mean of the directions of the marker's x axis and of its y axis turned back (shear-free).
+        ax = math.atan2(-warp[1, 0] * ry, warp[0, 0] * rx)
+        ay = math.atan2(warp[0, 1] * rx, warp[1, 1] * ry)
+        heading = ax + 0.5 * math.remainder(ay - ax, 2 * math.pi)
+        heading = math.remainder(heading, 2 * math.pi)
+        hit = Detection(float(u), float(v), heading, score)
+        if agent in self._banned:
+            return False
+        near = 0.7 * self.marker_px
+        previous = accepted.get(agent)
+        if previous is not None and math.hypot(previous.u - hit.u, previous.v - hit.v) >= near:
+            # One robot at two places: one of them is another marker (or a spare print); neither is sent.
+            self.dropped['duplicate'] += 1
+            del accepted[agent]
+            self._banned.add(agent)
+            return False
+        for other, seen in list(accepted.items()):
+            if other != agent and math.hypot(seen.u - hit.u, seen.v - hit.v) < near:
+                # Two robots on one marker: at most one is right; keep a clear winner, else neither.
+                self.dropped['conflict'] += 1
+                if seen.score >= score + self.min_margin:
+                    return False
+                del accepted[other]
+                if score < seen.score + self.min_margin:
+                    return False
+        if previous is None or previous.score < score:
+            accepted[agent] = hit
+        return True
 
 
 class ArucoDetector:
@@ -184,20 +535,27 @@ class ArucoDetector:
         self.detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(ARUCO_DICTIONARY), params)
         self.num_agents = num_agents
         self.pre_blur = pre_blur
+        self.dropped: Counter[str] = Counter()  # tags seen twice in one frame (duplicate)
 
-    def detect(self, frame: Frame, predictions: dict[int, tuple[float, float]] | None = None) -> dict[int, Detection]:
+    def detect(self, frame: Frame, predictions: Mapping[int, tuple[float, float]] | None = None
+               ) -> dict[int, Detection]:
         frame = check_frame(frame)
         if self.pre_blur:
             frame = cv2.GaussianBlur(frame, (3, 3), 0)
         corners, ids, _ = self.detector.detectMarkers(frame)
-        found = {}
+        found: dict[int, Detection] = {}
         if ids is None:
             return found
+        seen = Counter(int(i) for i in ids.ravel())
         for quad, agent in zip(corners, ids.ravel(), strict=True):
+            agent = int(agent)
             if not 0 <= agent < self.num_agents:
+                continue
+            if seen[agent] > 1:  # one tag id twice: which one is the robot is unknown
+                self.dropped['duplicate'] += 1
                 continue
             c = quad.reshape(4, 2).astype(float)
             centre = c.mean(axis=0)
             forward = (c[1] + c[2]) / 2 - (c[0] + c[3]) / 2  # left edge -> right edge of the tag
-            found[int(agent)] = Detection(float(centre[0]), float(centre[1]), math.atan2(-forward[1], forward[0]), 1.0)
+            found[agent] = Detection(float(centre[0]), float(centre[1]), math.atan2(-forward[1], forward[0]), 1.0)
         return found

@@ -10,6 +10,9 @@ VisionNode parameters:
     source (str, default 'topic'): 'topic' (sensor_msgs/Image on ``image_topic``), a camera index
         ('0'), or a video file / URL for cv2.VideoCapture (a file plays at its frame rate and is
         reopened at its end, as is a camera that stops).
+    calibration_file may carry the lens (camera_matrix, distortion, image_size: iocs-calibrate
+        --chessboard): detections are undistorted before the floor homography, and frames of
+        another size are refused.
     debug_image (bool, default false): publish every frame with the detections drawn (bgr8) on
         ``/vision/debug_image`` (rqt_image_view, Foxglove).
     image_topic (str, default /camera/image_raw); image_reliability (reliable|best_effort, default
@@ -17,7 +20,8 @@ VisionNode parameters:
 
 Publishes ``/agent_<i>/pose`` (world frame, metres, stamped with the frame's time) for every marker
 found in a frame (a lost marker gets no pose), and ``/vision/diagnostics`` (found/lost per agent,
-processing latency). Bad frames and a camera that stops are logged and the node keeps running.
+processing latency, detections dropped as ambiguous). Bad frames and a camera that stops are
+logged and the node keeps running.
 
 RenderedCameraNode renders frames from the simulator's ground-truth poses (``/sim/truth/agent_<i>/pose``)
 and publishes them on ``/camera/image_raw`` (mono8), stamped with the poses' time.
@@ -152,7 +156,7 @@ class VisionNode(Node):
                                                     self.calibration)
         kind = str(self.get_parameter('detector').value)
         if kind == 'orb':
-            self.detector: Any = OrbDetector([orb_template(i, size) for i in range(self.n)])
+            self.detector: Any = OrbDetector(self.n, size)
         elif kind == 'aruco':
             self.detector = ArucoDetector(self.n)
         else:
@@ -183,7 +187,7 @@ class VisionNode(Node):
         """Detect, convert to the world frame and publish; returns the world poses found."""
         start = time.perf_counter()
         try:
-            frame = check_frame(frame)
+            frame = check_frame(frame, self.calibration.image_size)
         except ValueError as exc:
             self.get_logger().error(f'bad frame: {exc}', throttle_duration_sec=5.0)
             return {}
@@ -242,8 +246,12 @@ class VisionNode(Node):
         self._reported_frames, self._reported_found = self.frames, self.found_count.copy()
         status = DiagnosticStatus(level=DiagnosticStatus.OK, name='iocs_vision',
                                   message=f'{self.frames} frames, {frames} in the last period')
+        # Detections dropped as ambiguous (identity not clear, two robots on one marker, one robot
+        # at two places), counted since the start: each is a pose not sent rather than maybe wrong.
+        dropped = [KeyValue(key=f'dropped_{reason}', value=str(count))
+                   for reason, count in sorted(self.detector.dropped.items())]
         status.values = [KeyValue(key='latency_ms', value=f'{self.latency_ms:.2f}'),
-                         KeyValue(key='frames', value=str(frames))] + [
+                         KeyValue(key='frames', value=str(frames))] + dropped + [
             KeyValue(key=f'agent_{i}', value='found' if i in self.predictions else 'lost') for i in range(self.n)] + [
             KeyValue(key=f'agent_{i}_found_fraction', value=f'{found[i] / max(frames, 1):.3f}') for i in range(self.n)]
         if len(self.predictions) < self.n:
