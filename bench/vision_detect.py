@@ -10,6 +10,7 @@ side of the truth (a tracker's previous pose). fps is CPU time of the detecting 
 
     bench/vision_detect.py [--frames 64] [--sizes 20,40,80,120] [--compare-with GIT_REF] [--aruco]
     bench/vision_detect.py --snapshot docs/vision_frame.png
+    bench/vision_detect.py --figure docs/vision_photographed.png
 
 ``--compare-with REF`` also runs the ORB detector of that commit (its detect.py and markers.py, read
 with ``git show``) on the same frames, so old and new are measured in one run.
@@ -88,6 +89,26 @@ def snapshot(path: str) -> None:
     print(f'wrote {path}: found {sorted(hits)}')
 
 
+def figure(path: str) -> None:
+    """Four photographed frames (20 px blurred, 40 px textured floor, 80 px uneven light, 120 px
+    through the lens), acquired without a prediction, detections drawn."""
+    with tempfile.TemporaryDirectory() as out:
+        markers_main(['--agents', '6', '--size-mm', '50', '--output', out])
+        prints = printed_markers(out, 'orb', 6, 50.0)
+    tiles = []
+    for side, condition in ((20, 'blur'), (40, 'texture'), (80, 'light'), (120, 'distortion')):
+        agents = 6 if side <= 80 else 4
+        frame, _ = next(trial_frames(Trial('orb', side, agents, CONDITIONS[condition], 1, seed=3), prints))
+        hits = OrbDetector(agents, side).detect(frame)
+        tile = annotate(frame, hits, side, agents)
+        cv2.putText(tile, f'{side} px, {condition}: found {len(hits)}/{agents}', (8, 470), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.7, (255, 255, 255), 2, cv2.LINE_AA)
+        tiles.append(tile)
+    montage = np.vstack([np.hstack(tiles[:2]), np.hstack(tiles[2:])])
+    cv2.imwrite(path, cv2.resize(montage, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
+    print(f'wrote {path}')
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--frames', type=int, default=64, help='frames per size and condition')
@@ -97,9 +118,13 @@ def main() -> None:
     parser.add_argument('--aruco', action='store_true', help='also run ArUco on printed tags')
     parser.add_argument('--no-tracking', action='store_true')
     parser.add_argument('--snapshot', metavar='PNG', help='write one annotated frame instead')
+    parser.add_argument('--figure', metavar='PNG', help='write four annotated photographed frames instead')
     args = parser.parse_args()
     if args.snapshot:
         snapshot(args.snapshot)
+        return
+    if args.figure:
+        figure(args.figure)
         return
     cv2.setNumThreads(1)
     sizes = [int(s) for s in args.sizes.split(',')]

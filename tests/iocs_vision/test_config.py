@@ -46,3 +46,14 @@ def test_unreadable_camera_files(tmp_path):
     (tmp_path / 'broken.yaml').write_text('detector: [orb\n')
     with pytest.raises(CameraConfigError, match='not valid YAML'):
         load_camera_config(tmp_path / 'broken.yaml')
+
+
+def test_shipped_floor_calibration_loads_and_documents_every_key():
+    from iocs_vision.calibration import CALIBRATION_KEYS, load_calibration
+
+    text = (CAMERA / 'floor.yaml').read_text()
+    calibration = load_calibration(CAMERA / 'floor.yaml')
+    assert calibration.to_world([320.0, 240.0]) == pytest.approx([0.8, 0.6], abs=1e-3)
+    assert calibration.camera_matrix is None  # the lens keys are documented, commented out
+    for key in CALIBRATION_KEYS:
+        assert f'{key}:' in text, key

@@ -28,6 +28,7 @@ to report a robot on another robot's marker:
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from collections.abc import Mapping
@@ -125,6 +126,42 @@ def keypoint_positions(keypoints: list, image_size: tuple[int, int], scale_facto
     return points
 
 
+# Blur models of the alignment when a sharp template does not fit (small markers, moving robots,
+# defocus): a Gaussian of deviation sigma along angle theta and 0.5 px across it [canonical px,
+# template coordinates, theta modulo pi], or isotropic; index 0 is no blur. COARSE is the
+# isotropic one that a search without keypoints aligns with first (a wide basin).
+_BLUR_DIRECTIONS = 12
+BLURS: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0), (1.5, 1.5, 0.0), (2.5, 2.5, 0.0)] + [
+    (sigma, 0.5, math.pi * k / _BLUR_DIRECTIONS) for sigma in (1.2, 2.4, 3.6) for k in range(_BLUR_DIRECTIONS)]
+COARSE = 2
+_STREAKS = 3  # BLURS[_STREAKS:] are the directional ones
+
+
+def _turned_blur(blur: int, turn: int) -> int:
+    """The blur model ``blur`` as seen from a template turned by ``turn`` quarter turns."""
+    if blur < _STREAKS or turn % 2 == 0:
+        return blur
+    group, k = divmod(blur - _STREAKS, _BLUR_DIRECTIONS)
+    return _STREAKS + group * _BLUR_DIRECTIONS + (k + _BLUR_DIRECTIONS // 2) % _BLUR_DIRECTIONS
+
+
+@functools.lru_cache(maxsize=64)
+def _blur_kernel(blur: int) -> NDArray[np.float32]:
+    along_sigma, across_sigma, theta = BLURS[blur]
+    half = int(math.ceil(3 * along_sigma))
+    y, x = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float64)
+    along = x * math.cos(theta) + y * math.sin(theta)
+    across = -x * math.sin(theta) + y * math.cos(theta)
+    kernel = np.exp(-0.5 * (along / along_sigma) ** 2 - 0.5 * (across / across_sigma) ** 2)
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+def _rotation_warp(angle: float, cx: float, cy: float) -> NDArray[np.float64]:
+    """The warp of a marker of the expected size at image heading ``angle`` centred at (cx, cy)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, s, cx], [-s, c, cy]])
+
+
 # Template coordinates of a marker turned k quarter turns (np.rot90(template, k)): warp @ Q^k.
 _QUARTER_TURNS = [np.linalg.matrix_power(np.array([[0.0, 1.0], [-1.0, 0.0]]), k) for k in range(4)]
 
@@ -214,18 +251,24 @@ class OrbDetector:
         self.mask[1:-1, 1:-1] = True
         ys, xs = np.nonzero(self.mask)
         self._xs, self._ys = xs - self.centre, ys - self.centre
+        self.templates = templates
         self.aligners = [self._aligner(t) for t in templates]
         # Identity bank: every agent at every quarter turn (np.rot90: a quarter turn counter-clockwise),
         # compared on the cell grid only: the black frame, common to all, would only raise every score.
         grid = int(math.floor(ORB_BORDER * side)) + 1
         self.identity_mask = np.zeros((side, side), dtype=bool)
         self.identity_mask[grid:side - grid, grid:side - grid] = True
+        iy, ix = np.nonzero(self.identity_mask)
+        self._identity_xy = (ix - self.centre, iy - self.centre)  # centred template coordinates
         bank = []
         for template in templates:
             for turn in range(4):
                 vector = _normalised(np.rot90(template, turn), self.identity_mask)
                 bank.append(vector if vector is not None else np.zeros(int(self.identity_mask.sum())))
         self.bank = np.array(bank)
+        self._blurred: dict[tuple[int, int], tuple[NDArray[np.float32], NDArray[np.float64]]] = {}
+        self._blurred_banks: dict[int, NDArray[np.float64]] = {}
+        self._own_blurred: dict[int, NDArray[np.float64]] = {}
         # A rotation-invariant marker: every template at every heading, averaged inside the inscribed
         # circle (outside it: that mean, so it adds nothing to the correlation). It finds a
         # marker's centre where ORB finds no keypoints (small markers under blur).
@@ -368,27 +411,41 @@ class OrbDetector:
             cx += 0.5 * (left - right) / max(left - 2 * mid + right, -1e9) if left - 2 * mid + right < 0 else 0.0
             up, down = response[py - 1, px], response[py + 1, px]
             cy += 0.5 * (up - down) / (up - 2 * mid + down) if up - 2 * mid + down < 0 else 0.0
-        best, best_warp = -1.0, None
         rows = slice(4 * only, 4 * only + 4) if only is not None else slice(None)
-        for angle in self.search_angles:
-            c, s_ = math.cos(angle), math.sin(angle)
-            warp = np.array([[c, s_, cx], [-s_, c, cy]])
-            m = warp.copy()
-            m[:, 2] -= self.centre * (warp[:, 0] + warp[:, 1])
-            patch = cv2.warpAffine(image, m, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                   borderMode=cv2.BORDER_REPLICATE)
-            vector = _normalised(patch, self.identity_mask)
-            if vector is None:
-                continue
-            scores = self.bank[rows] @ vector
-            k = int(np.argmax(scores))
-            if scores[k] > best:
-                best, best_warp, best_k = float(scores[k]), warp, k + (rows.start or 0)
-        if best_warp is None or best < 0.5 * self.min_correlation:
-            return False
-        agent, turn = divmod(best_k, 4)
-        warp = np.hstack([best_warp[:, :2] @ _QUARTER_TURNS[turn], best_warp[:, 2:]])
-        return self._verify(image, agent, warp, to_frame, accepted)
+        coarse_bank = self._blurred_bank(COARSE)[rows]
+        step = 0.08 * side  # the centre is known to a few px: search a 3 x 3 grid around it
+        starts = [(angle, cx + dx * step, cy + dy * step) for dx in (0, -1, 1) for dy in (0, -1, 1)
+                  for angle in self.search_angles]
+        # All the patches in one remap: the identity pixels of each start, rotated and shifted.
+        angles = np.array([a for a, _, _ in starts])
+        cos, sin = np.cos(angles)[:, None], np.sin(angles)[:, None]
+        px, py = self._identity_xy
+        map_x = (cos * px + sin * py + np.array([x for _, x, _ in starts])[:, None]).astype(np.float32)
+        map_y = (-sin * px + cos * py + np.array([y for _, _, y in starts])[:, None]).astype(np.float32)
+        samples = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        samples -= samples.mean(axis=1, keepdims=True)
+        norms = np.linalg.norm(samples, axis=1, keepdims=True)
+        table = np.where(norms > 1e-6, (samples / np.maximum(norms, 1e-6)) @ coarse_bank.T, -1.0)
+        # The best few (agent, quarter turn) at their best heading, each aligned and identified:
+        # under blur the first one is often a look-alike.
+        best_start = np.argmax(table, axis=0)
+        best_score = table[best_start, np.arange(table.shape[1])]
+        for entry in np.argsort(-best_score)[:3]:
+            if best_score[entry] < 0.5 * self.min_correlation:
+                break
+            agent, turn = divmod(int(entry) + (rows.start or 0), 4)
+            start = _rotation_warp(*starts[best_start[entry]])
+            warp = np.hstack([start[:, :2] @ _QUARTER_TURNS[turn], start[:, 2:]])
+            coarse = self._align(image, agent, warp, COARSE)
+            if self._verify(image, agent, warp if coarse is None else coarse[0], to_frame, accepted):
+                return True
+        return False
+
+    def _patch_map(self, warp: NDArray[np.float64]) -> NDArray[np.float64]:
+        """warpAffine's map (template pixel -> image) of a warp from centred template coordinates."""
+        m = warp.copy()
+        m[:, 2] -= self.centre * (warp[:, 0] + warp[:, 1])
+        return m
 
     def _verify(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64],
                 to_frame: tuple[float, float, int, int], accepted: dict[int, Detection]) -> bool:
@@ -413,16 +470,33 @@ class OrbDetector:
         The hypothesis is aligned and its patch compared with the whole bank (every agent at every
         quarter turn). Each entry that comes within ``_RIVAL_GAP`` of it is aligned too, so
         that the comparison is fair (an alignment raises the score of the template it optimises);
-        the best aligned entry is the answer, the next one its runner-up.
+        the best aligned entry is the answer, the next one its runner-up. A hypothesis that does
+        not reach ``min_correlation`` is tried once more against templates smeared by the motion
+        blur that fits it best (:data:`BLURS`), every template and rival alike.
         """
-        aligned = self._align(image, agent, warp)
+        sharp = self._identify(image, agent, warp, 0)
+        if sharp is not None and sharp[2] >= self.min_correlation:
+            return sharp
+        start = warp if sharp is None or sharp[0] != agent else sharp[1]
+        blur = self._fitting_blur(image, agent, start)
+        if blur == 0:
+            return sharp
+        blurred = self._identify(image, agent, start, blur)
+        if blurred is None or (sharp is not None and blurred[2] <= sharp[2]):
+            return sharp
+        return blurred
+
+    def _identify(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64], blur: int
+                  ) -> tuple[int, NDArray[np.float64], float, float] | None:
+        aligned = self._align(image, agent, warp, blur)
         if aligned is None:
             return None
         warp, patch = aligned
         vector = _normalised(patch, self.identity_mask)
         if vector is None:
             return None
-        scores = self.bank @ vector
+        bank = self.bank if blur == 0 else self._blurred_bank(blur)
+        scores = bank @ vector
         own = 4 * agent
         results = {own: (agent, warp, float(scores[own]))}
         order = np.argsort(-scores)
@@ -432,12 +506,14 @@ class OrbDetector:
                 continue
             rival, turn = divmod(entry, 4)
             start = np.hstack([warp[:, :2] @ _QUARTER_TURNS[turn], warp[:, 2:]])
-            rival_aligned = self._align(image, rival, start)
+            rival_blur = _turned_blur(blur, turn)
+            rival_aligned = self._align(image, rival, start, rival_blur)
             if rival_aligned is None:
                 results[entry] = (rival, start, float(scores[entry]))
                 continue
             rival_vector = _normalised(rival_aligned[1], self.identity_mask)
-            score = float(self.bank[4 * rival] @ rival_vector) if rival_vector is not None else -1.0
+            rival_bank = self.bank if rival_blur == 0 else self._blurred_bank(rival_blur)
+            score = float(rival_bank[4 * rival] @ rival_vector) if rival_vector is not None else -1.0
             results[entry] = (rival, rival_aligned[0], score)
         ranked = sorted(results.values(), key=lambda r: -r[2])
         winner = ranked[0]
@@ -447,7 +523,45 @@ class OrbDetector:
         runner_up = max(others + unaligned) if others or unaligned else -1.0
         return winner[0], winner[1], winner[2], runner_up
 
-    def _align(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64],
+    def _fitting_blur(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64]) -> int:
+        """The blur model (index in BLURS, 0 = none) under which ``agent``'s template
+        at ``warp`` correlates best with the image."""
+        c = self.centre
+        m = warp.copy()
+        m[:, 2] -= c * (warp[:, 0] + warp[:, 1])
+        patch = cv2.warpAffine(image, m, (self.side, self.side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_REPLICATE)
+        vector = _normalised(patch, self.identity_mask)
+        if vector is None:
+            return 0
+        if agent not in self._own_blurred:
+            rows = [self.bank[4 * agent]] + [self._blurred_bank(b)[4 * agent] for b in range(1, len(BLURS))]
+            self._own_blurred[agent] = np.array(rows)
+        return int(np.argmax(self._own_blurred[agent] @ vector))
+
+    def _blurred_template(self, agent: int, blur: int, turn: int = 0) -> NDArray[np.float32]:
+        template = self.templates[agent] if turn == 0 else np.ascontiguousarray(np.rot90(self.templates[agent], turn))
+        return cv2.filter2D(template, -1, _blur_kernel(blur), borderType=cv2.BORDER_REPLICATE)
+
+    def _blurred_model(self, agent: int, blur: int) -> tuple[NDArray[np.float32], tuple]:
+        key = (agent, blur)
+        if key not in self._blurred:
+            template = self._blurred_template(agent, blur)
+            self._blurred[key] = (template, self._aligner(template))
+        return self._blurred[key]
+
+    def _blurred_bank(self, blur: int) -> NDArray[np.float64]:
+        """The identity bank seen through motion blur ``blur`` (in the patch's coordinates)."""
+        if blur not in self._blurred_banks:
+            rows = []
+            for agent in range(self.num_agents):
+                for turn in range(4):
+                    vector = _normalised(self._blurred_template(agent, blur, turn), self.identity_mask)
+                    rows.append(vector if vector is not None else np.zeros(int(self.identity_mask.sum())))
+            self._blurred_banks[blur] = np.array(rows)
+        return self._blurred_banks[blur]
+
+    def _align(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64], blur: int = 0,
                iterations: int = 10) -> tuple[NDArray[np.float64], NDArray[np.float32]] | None:
         """Inverse-compositional Gauss-Newton alignment of ``agent``'s template (a similarity from
         centred template coordinates to ``image``, as the paper's 4-DoF fit; an affine warp would
@@ -456,7 +570,7 @@ class OrbDetector:
         Returns the warp and the image patch warped into the template, or None if the alignment
         leaves the plausible scales.
         """
-        rows, constants = self.aligners[agent]
+        rows, constants = self.aligners[agent] if blur == 0 else self._blurred_model(agent, blur)[1]
         offsets, targets = constants[:4], constants[4:]
         count = rows.shape[1]
         side = self.side
