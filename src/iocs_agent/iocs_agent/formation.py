@@ -211,6 +211,7 @@ def layered_tree_graph(num_agents: int, desired: ArrayLike | None = None) -> Edg
         if len(points) != num_agents:
             raise ValueError(f'desired holds {len(points)} positions, expected {num_agents}')
         order = placement_by_distance(points)
+        tolerance = _tolerance(points)
     layers: list[list[int]] = [list(order[:1]), list(order[1:2])]
     start = 2
     while start < num_agents:
@@ -226,7 +227,7 @@ def layered_tree_graph(num_agents: int, desired: ArrayLike | None = None) -> Edg
                 observed = [previous[first], previous[(first + 1) % len(previous)]]
             else:
                 distance = np.linalg.norm(points[previous] - points[agent], axis=1)
-                observed = [previous[m] for m in _nearest_first(distance, _tolerance(points))[:2]]
+                observed = [previous[m] for m in _nearest_first(distance, tolerance)[:2]]
             edges += [(agent, j) for j in observed]
     return _checked(num_agents, edges)
 
@@ -269,6 +270,8 @@ def placement_order(num_agents: int, edges: Sequence[tuple[int, int]]) -> tuple[
     Raises:
         ValueError: naming the agent or the cycle that breaks an assumption.
     """
+    if num_agents < 1:
+        raise ValueError(f'a graph needs at least one agent (the leader), got {num_agents}')
     observes: list[set[int]] = [set() for _ in range(num_agents)]
     for i, j in edges:
         if not (0 <= i < num_agents and 0 <= j < num_agents) or i == j:
