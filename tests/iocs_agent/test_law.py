@@ -144,6 +144,38 @@ def test_clipped_reference_bounds_the_rotation():
     assert math.atan2(*clipped.held_target[::-1]) == pytest.approx(math.remainder(beta + math.pi / 2, 2 * math.pi))
 
 
+def turn_in_place_step(target, psi=0.0):
+    s = initial_state(PARAMS, [0.0, 0.0, 0.0], False)
+    s = dataclasses.replace(s, intermediate_point=np.array(target), psi=np.array(psi))
+    none = np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=bool)
+    params = dataclasses.replace(PARAMS, reference=Reference.TURN_IN_PLACE)
+    return step(params, s, *none, [0.0, 0.0]), step(PARAMS, s, *none, [0.0, 0.0])
+
+
+def test_turn_in_place_aims_at_a_target_behind_the_desired_heading_and_turns_on_the_spot():
+    # Target behind-left (bearing ~174 deg, psi = 0: the m-frame is the body frame): eq. 21 would rotate
+    # it by ~174 deg (a loop); turn in place keeps it, and the robot turns left at the full rate.
+    (held, v, omega), _ = turn_in_place_step([-0.1, 0.01])
+    assert held.held_target == pytest.approx([-0.1, 0.01])
+    assert v == 0.0 and omega == PARAMS.gains.k_omega
+    (_, v, omega), _ = turn_in_place_step([-0.1, -0.01])
+    assert v == 0.0 and omega == -PARAMS.gains.k_omega
+
+
+def test_turn_in_place_is_eq_21_for_targets_ahead_of_the_desired_heading():
+    # bearing 30 deg, psi = 0.2: rotation 30 deg + 0.2 rad < 90 deg, the paper's candidate.
+    target = [0.1 * math.cos(math.pi / 6), 0.1 * math.sin(math.pi / 6)]
+    (tip, v_tip, omega_tip), (faithful, v, omega) = turn_in_place_step(target, psi=0.2)
+    assert np.array_equal(tip.held_target, faithful.held_target)
+    assert (v_tip, omega_tip) == (v, omega)
+    # A held target ahead but beyond 90 deg of rotation: straight at it, by eq. 22 (cos > 0).
+    (tip, v, omega), _ = turn_in_place_step([0.1, 0.02], psi=2.0)
+    assert tip.held_target == pytest.approx([0.1, 0.02])
+    alpha = math.atan2(0.02, 0.1)
+    assert v == pytest.approx(4 * math.hypot(0.1, 0.02) * math.cos(alpha))
+    assert omega == pytest.approx(25 * math.sin(alpha))
+
+
 def test_saturation_limits_the_command():
     from iocs_agent.kinematics import WheelLimits, twist_to_wheels
     limits = WheelLimits(0.053, 0.1288)

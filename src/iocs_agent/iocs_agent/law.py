@@ -48,6 +48,9 @@ class Reference(str, enum.Enum):
     FAITHFUL = 'faithful'
     #: Rotation clipped to [-pi/2, pi/2]: bounds the loops of targets behind the robot (method F15).
     CLIPPED = 'clipped'
+    #: Not the paper's: a target more than pi/2 behind the desired heading is not rotated; the robot
+    #: turns in place towards a held target behind it (v = 0, full turn rate), then drives straight.
+    TURN_IN_PLACE = 'turn_in_place'
 
 
 class EstimateInit(str, enum.Enum):
@@ -83,7 +86,7 @@ class ControlParams:
             updated [m]; the batch simulator may give an array that broadcasts over its rounds.
         iocs: apply the orientation correction; ``False`` runs the HSCL in the body frame (psi = 0).
         strategy: NCS (the paper) or NID (baseline).
-        reference: faithful or clipped eq. 21.
+        reference: faithful or clipped eq. 21, or turn in place (not the paper's, see :class:`Reference`).
         dead_zone: a held target closer than this gives a zero command [m] (method F9).
         nid_offset: distance of the NID controlled point ahead of the robot centre [m].
         nid_max_speed: optional speed limit of the NID controlled point [m/s].
@@ -297,6 +300,9 @@ def step(
         rotation = wrap_angle(bearing(target) + psi)  # beta_i - theta*_i, theta*_i = theta_m,i
         if params.reference is Reference.CLIPPED:
             rotation = np.clip(rotation, -0.5 * np.pi, 0.5 * np.pi)
+        elif params.reference is Reference.TURN_IN_PLACE:
+            # Behind the desired heading eq. 21 would send the robot round a loop: aim at the target itself.
+            rotation = np.where(np.abs(rotation) > 0.5 * np.pi, 0.0, rotation)
         candidate = rotate(rotation, target)
         moved = np.linalg.norm(candidate - state.held_target, axis=-1) > params.update_step
         held = np.where(moved[..., None], candidate, state.held_target)
@@ -305,6 +311,12 @@ def step(
         parked = distance <= params.dead_zone
         v = np.where(parked, 0.0, gains.k_v * distance * np.cos(heading_error))
         omega = np.where(parked, 0.0, gains.k_omega * np.sin(heading_error))
+        if params.reference is Reference.TURN_IN_PLACE:
+            # A unicycle can turn on the spot: a held target behind the robot is faced first, at the full
+            # turn rate (continuous with eq. 22 at +-pi/2), instead of reversing in an arc.
+            behind = ~parked & (np.cos(heading_error) < 0.0)
+            v = np.where(behind, 0.0, v)
+            omega = np.where(behind, np.where(np.sin(heading_error) >= 0.0, gains.k_omega, -gains.k_omega), omega)
         new_state = dataclasses.replace(
             state,
             position_estimate=estimate + dt * (consensus + velocity),
