@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from iocs_agent.formation import Formation, in_box
+from iocs_agent.formation import Formation, in_box, position_errors
 from iocs_agent.geometry import wrap_angle
 from iocs_agent.law import (
     ControllerState,
@@ -32,7 +32,10 @@ from iocs_agent.law import (
     relative_measurements,
     step,
 )
-from iocs_sim.world import World
+from iocs_agent.safety import SafetyKind, SafetyParams, safe_command
+from iocs_agent.sensing import nearby_robots
+from iocs_sim import liveness
+from iocs_sim.world import World, outside_distance
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -56,6 +59,13 @@ class BatchResult:
         heading_difference: the same for |wrap(theta - theta_first)| dt (rounds, N) [rad s].
         poses: every pose (ticks + 1, rounds, N, 3) if recorded, else None.
         commands: every command (ticks, rounds, N, 2) as (v, omega) if recorded, else None.
+        min_gap: smallest gap between two bodies (``World.body_radius``) over every simulated tick
+            (rounds,) [m]; bodies that touch show 0 (the world pushes them apart), inf for one robot.
+        body_excursion: largest distance any body stuck out of the arena over every tick (rounds,)
+            [m] (0 without arena): every body stayed inside at every tick where it is 0.
+        stalled: with ``liveness``: the run was stalled at its last simulated tick (rounds,), else None.
+        first_stall: with ``liveness``: first tick at which the run was stalled, -1 if never (rounds,).
+        braked: with ``safety``: robot-ticks in which the safety stage had to brake (rounds,).
     """
 
     converged_tick: IntArray
@@ -69,6 +79,27 @@ class BatchResult:
     heading_difference: FloatArray | None = None
     poses: FloatArray | None = None
     commands: FloatArray | None = None
+    min_gap: FloatArray | None = None
+    body_excursion: FloatArray | None = None
+    stalled: NDArray[np.bool_] | None = None
+    first_stall: IntArray | None = None
+    braked: IntArray | None = None
+
+    @property
+    def deadlocked(self) -> NDArray[np.bool_] | None:
+        """Runs that never converged and were stalled at the end (with ``liveness``)."""
+        return None if self.stalled is None else self.stalled & (self.converged_tick < 0)
+
+
+def body_gaps(positions: ArrayLike, body_radius: float) -> FloatArray:
+    """Smallest gap [m] between two bodies of radius ``body_radius`` (...) of positions (..., N, 2); inf for N < 2."""
+    positions = np.asarray(positions, dtype=float)
+    n = positions.shape[-2]
+    if n < 2:
+        return np.full(positions.shape[:-2], np.inf)
+    first, second = np.triu_indices(n, 1)
+    offset = positions[..., first, :] - positions[..., second, :]
+    return np.hypot(offset[..., 0], offset[..., 1]).min(axis=-1) - 2.0 * body_radius
 
 
 def _take_state(state: ControllerState, keep: IntArray) -> ControllerState:
@@ -89,6 +120,8 @@ def simulate(
     stop_when_converged: bool = True,
     record: bool = False,
     on_tick: Callable[[int, int], None] | None = None,
+    safety: SafetyParams | None = None,
+    liveness_params: liveness.LivenessParams | None = None,
 ) -> BatchResult:
     """Simulate rounds of one formation in lock-step.
 
@@ -107,6 +140,10 @@ def simulate(
         stop_when_converged: let converged blocks leave (else every round runs to the end).
         record: keep every pose and command (every round runs to the end).
         on_tick: called with ``(tick, active rounds)`` after each tick (progress reporting).
+        safety: the safety stage every agent applies after its control law (None: none), with the
+            robots it senses from :func:`iocs_agent.sensing.nearby_robots` on the true poses (what
+            the simulator node publishes) and the walls of ``world.arena``.
+        liveness_params: watch every round for stalls (:mod:`iocs_sim.liveness`).
     """
     poses = np.array(initial_poses, dtype=float)
     if poses.ndim == 2:
@@ -148,6 +185,19 @@ def simulate(
     heading_diff = np.zeros((rounds, n)) if compare_to_first else None
     history = [poses.copy()] if record else None
     commands = [] if record else None
+    radius = world.body_radius
+    min_gap = body_gaps(poses[..., :2], radius)
+    body_excursion = np.zeros(rounds)
+    if world.arena is not None:
+        body_excursion = outside_distance(poses[..., :2], world.arena, margin=radius).max(axis=-1)
+    use_safety = safety is not None and safety.kind is not SafetyKind.NONE
+    braked = np.zeros(rounds, dtype=np.int64) if use_safety else None
+    stalled = np.zeros(rounds, dtype=bool) if liveness_params else None
+    first_stall = np.full(rounds, -1, dtype=np.int64) if liveness_params else None
+    watch = None
+    if liveness_params:
+        watch = liveness.start(controlled_point(params, poses), position_errors(controlled_point(params, poses),
+                                                                                  desired[0]))
 
     active = np.arange(rounds)
     leader = np.zeros((rounds, n), dtype=bool)
@@ -161,6 +211,11 @@ def simulate(
         estimates = np.take(state.position_estimate, index, axis=1)
         psi = np.take(published_psi(params, state), index, axis=1)
         state, v, omega = step(params, state, z, eta, estimates, psi, mask_b, desired[phase_of_tick[tick]])
+        if use_safety:
+            nearby, near = nearby_robots(poses, safety.sensing_radius)
+            v, omega, info = safe_command(safety, params.wheel_limits, poses, v, omega, nearby, near, True,
+                                          world.arena)
+            braked[active] += info.braked.sum(axis=-1)
         v, omega = world.saturate(v, omega)  # what the wheels really turn is what counts below
         running = (converged[active] < 0)[:, None]
         turning[active] += np.where(running, np.abs(omega) * dt, 0.0)
@@ -177,8 +232,21 @@ def simulate(
         done = tick + 1
         ticks[active] = done
         excursion[active] = np.maximum(excursion[active], world.excursion(poses))
+        min_gap[active] = np.minimum(min_gap[active], body_gaps(poses[..., :2], radius))
+        if world.arena is not None:
+            body_excursion[active] = np.maximum(
+                body_excursion[active], outside_distance(poses[..., :2], world.arena, margin=radius).max(axis=-1))
         phase = phase_of_tick[done]
         start = formation.phases[phase].start_tick
+        if watch is not None:
+            points = controlled_point(params, poses)
+            errors = position_errors(points, desired[phase])
+            if done == start and phase > 0:
+                watch = liveness.start(points, errors, done * dt)
+            watch, now = liveness.update(liveness_params, watch, points, errors, done * dt)
+            now &= converged[active] < 0
+            stalled[active] = now
+            first_stall[active] = np.where(now & (first_stall[active] < 0), done, first_stall[active])
         if done > start:
             hit = in_box(controlled_point(params, poses), desired[phase], convergence_box)
             first = hit & (phase_ticks[active, phase] < 0)
@@ -201,6 +269,8 @@ def simulate(
                 poses = poses[keep]
                 state = _take_state(state, keep)
                 mask_b = mask_b[keep]
+                if watch is not None:
+                    watch = watch.take(keep)
                 if lam is not None:
                     params = dataclasses.replace(params, update_step=lam[active][:, None])
     final_poses[active] = poses
@@ -216,4 +286,9 @@ def simulate(
         heading_difference=heading_diff,
         poses=np.stack(history) if record else None,
         commands=np.stack(commands) if record else None,
+        min_gap=min_gap,
+        body_excursion=body_excursion,
+        stalled=stalled,
+        first_stall=first_stall,
+        braked=braked,
     )
