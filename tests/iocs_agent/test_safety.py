@@ -18,7 +18,7 @@ from iocs_agent.safety import SafetyParams, in_sensing_range, safe_command
 from iocs_agent.scenario import Arena
 
 BARRIER = SafetyParams(kind='barrier', body_radius=0.037, projection_distance=0.02, margin=0.01, gain=5.0,
-                       wall_margin=0.005, walls='centre', sensing_radius=0.3)
+                       wall_margin=0.005, walls='centre', sensing_radius=0.3, right_hand_bias=0.0)
 ARENA = Arena(1.6, 1.2)
 MIDDLE = np.array([0.8, 0.6, 0.0])  # far from every wall
 C = math.sqrt(0.5)

@@ -94,7 +94,7 @@ def pair_gaps(positions):
 
 # -- the safety stage in the batch ---------------------------------------------------------------
 
-BARRIER = SafetyParams(kind='barrier', walls='point', right_hand_bias=0.5)
+BARRIER = SafetyParams(kind='barrier')  # the recommended defaults
 
 
 @pytest.fixture(scope='module')

@@ -67,3 +67,18 @@ def test_sweep_holds_every_lambda_for_every_n(report):
     for row in per_n.values():
         assert len(row['steps_median']) == 8
         assert row['cmae_median'][0] == 0.0  # lambda = 0.25 against itself
+
+
+def test_safety_section_comes_from_the_json(report):
+    data = json.loads((report / 'report.json').read_text())
+    md = (report / 'report.md').read_text()
+    safety = data['safety']
+    assert sorted(safety['cases']) == ['n4', 'paper_a']
+    assert safety['config']['rounds'] == ReproduceConfig(REPO / 'config').quick().rounds_safety
+    assert '## Safety' in md and md.index('## Safety') < md.index('## Timings')
+    for case in safety['cases'].values():
+        assert f'### {case["title"]}' in md
+        for row in case['rows']:
+            assert f'| {row["description"]} | {100 * row["converged"]:.1f} % | {100 * row["inside"]:.1f} % |' in md
+            if row['safety'] is not None:
+                assert row['contact_runs'] == 0

@@ -64,3 +64,18 @@ def test_json_holds_the_results_and_the_claims(tiny, tmp_path):
     assert data['claims'] == [dataclasses.asdict(c) for c in paper_claims(tiny)]
     for row in data['claims']:
         assert f'| {row["claim"]} | {row["paper"]} | {row["ours"]} | **{row["verdict"]}** |' in md
+
+
+def test_the_safety_table_goes_into_both_documents_when_it_was_run(tiny, tmp_path):
+    from iocs_sim.safety_experiment import SafetyConfig, summarise
+    row = {'case': 'n4', 'variant': 'unsafe_clipped', 'description': 'clipped eq. 21, no safety stage',
+           'safety': None, 'converged': 1.0, 'inside': 0.25, 'contact_runs': 2, 'deadlocks': 0, 'stalls': 0,
+           'steps_median': 1200.0, 'steps_iqr': [1000.0, 1400.0], 'excursion_m': {'p90': 0.5},
+           'min_gap_m': {'min': 0.0}, 'turning_rad_median': 7.0, 'heading_error_rad_median': 0.1}
+    safety = summarise([row], SafetyConfig(REPO / 'config', rounds=4))
+    path = write_report(tmp_path, dataclasses.replace(tiny, safety=safety), [], TIMINGS, quick=True)
+    data = json.loads((tmp_path / 'report.json').read_text())
+    assert data['safety'] == json.loads(json.dumps(safety))
+    md = path.read_text()
+    assert md.index('## C:') < md.index('## Safety') < md.index('## Timings')
+    assert '| clipped eq. 21, no safety stage | 100.0 % | 25.0 % | 2 | 0 (0) | 1200 [1000-1400] | 1.00 |' in md

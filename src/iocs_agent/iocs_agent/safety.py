@@ -84,13 +84,13 @@ class SafetyParams:
 
     kind: SafetyKind = SafetyKind.NONE
     body_radius: float = 0.037
-    margin: float = 0.01
+    margin: float = 0.005
     wall_margin: float = 0.005
     sensing_radius: float = 0.3
     gain: float = 5.0
-    projection_distance: float = 0.02
-    walls: WallMode = WallMode.CENTRE
-    right_hand_bias: float = 0.0
+    projection_distance: float = 0.01
+    walls: WallMode = WallMode.POINT
+    right_hand_bias: float = 1.0
     obstacle_radius: float = 0.0
 
     def __post_init__(self) -> None:
@@ -107,10 +107,11 @@ class SafetyParams:
             _require_number(name, getattr(self, name), positive)
         if self.right_hand_bias > 1.0:
             raise ValueError(f'right_hand_bias must be at most 1, got {self.right_hand_bias!r}')
-        if self.sensing_radius <= self.safe_distance:
+        if self.sensing_radius <= self.safe_distance + 2.0 * self.projection_distance:
             raise ValueError(
-                f'sensing_radius ({self.sensing_radius} m) must exceed the distance kept between two controlled '
-                f'points, 2 (body_radius + projection_distance) + margin = {self.safe_distance:.4g} m')
+                f'sensing_radius ({self.sensing_radius} m) must exceed 2 (body_radius + 2 projection_distance) + '
+                f'margin = {self.safe_distance + 2.0 * self.projection_distance:.4g} m, so that a robot is sensed '
+                'before its controlled point can be closer than the safe distance')
 
     @property
     def safe_distance(self) -> float:

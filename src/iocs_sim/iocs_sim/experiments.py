@@ -3,6 +3,7 @@
 A: scenario A with and without IOCS, faithful and clipped eq. 21, wheel saturation, and the
 near-identity (NID) baseline, over the same random starts. B: the formation switch at tick 300.
 C: the lambda sweep, N = 3..6, every lambda from the same start within a round (docs/method.md §5).
+Safety: the safety stage on e-puck-like robots (:mod:`iocs_sim.safety_experiment`, docs/safety.md).
 A and B also record one example round of some variants (poses of every tick) for the figures, so
 that nothing downstream has to simulate. Every length in the returned numbers is in pixels of the
 paper's camera plane (``*_px``) or metres (``*_m``) as named; angles in radians; steps are ticks of
@@ -27,6 +28,7 @@ from iocs_agent.law import ControlParams, Reference, Strategy, controlled_point
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.units import m_to_px
 from iocs_sim.batch import BatchResult, simulate
+from iocs_sim.safety_experiment import SafetyConfig, experiment_safety
 from iocs_sim.statistics import column_quantiles, median_iqr, summary
 from iocs_sim.world import World
 
@@ -58,10 +60,16 @@ class ReproduceConfig:
     nid_offsets_px: tuple[float, ...] = (5.0, 10.0, 20.0)
     workers: int = 2
     c_references: tuple[str, ...] = ('faithful', 'clipped')
+    rounds_safety: int = 1000
+    ticks_safety: int = 6000
+    seed_safety: int = 10
+    safety_rows: tuple[str, ...] | None = None  # 'case/variant' of the safety table; None: all
 
     def quick(self) -> ReproduceConfig:
+        small = SafetyConfig(self.config_dir).quick()
         return dataclasses.replace(self, rounds_a=20, rounds_b=10, rounds_c=24, ticks=1500, nid_offsets_px=(10.0,),
-                                   c_references=('faithful',))
+                                   c_references=('faithful',), rounds_safety=small.rounds, ticks_safety=small.ticks,
+                                   safety_rows=small.rows)
 
     def scenario(self, name: str, overrides: tuple[str, ...] = ()) -> Scenario:
         return load_scenario(self.config_dir / 'scenarios' / f'{name}.yaml', overrides)
@@ -136,6 +144,7 @@ class Reproduction:
     a: ExperimentResult
     b: ExperimentResult
     c: list[dict[str, Any]]
+    safety: dict[str, Any] | None = None  # iocs_sim.safety_experiment.summarise
 
 
 def steps_summary(ticks: NDArray[np.int64]) -> tuple[float | None, tuple[float, float] | None]:
@@ -223,7 +232,19 @@ def progress_steps(cfg: ReproduceConfig) -> dict[str, int]:
     """How many times each experiment reports progress (one per variant of A and B, per task of C)."""
     return {'A': len(variants_a(cfg, cfg.scenario('paper_static'))),
             'B': len(variants_b(cfg.scenario('paper_dynamic'))),
-            'C': len(sweep_tasks(cfg))}
+            'C': len(sweep_tasks(cfg)),
+            'safety': len(safety_config(cfg).tasks())}
+
+
+def safety_config(cfg: ReproduceConfig) -> SafetyConfig:
+    """The safety experiment's sizes in this reproduction."""
+    return SafetyConfig(cfg.config_dir, rounds=cfg.rounds_safety, ticks=cfg.ticks_safety, seed=cfg.seed_safety,
+                        workers=cfg.workers, rows=cfg.safety_rows)
+
+
+def experiment_s(cfg: ReproduceConfig, progress: Progress | None = None) -> dict[str, Any]:
+    """The safety table (docs/safety.md), one worker task per row."""
+    return experiment_safety(safety_config(cfg), progress)
 
 
 def experiment_a(cfg: ReproduceConfig, progress: Progress | None = None) -> ExperimentResult:

@@ -2,7 +2,8 @@
 
 This module only orchestrates: the numbers come from :mod:`iocs_sim.experiments`, the verdicts
 from :mod:`iocs_sim.claims`, the figures from :mod:`iocs_sim.report_figures` and the documents from
-:mod:`iocs_sim.report_document`, all from the results of this one run.
+:mod:`iocs_sim.report_document`, all from the results of this one run; the safety section's numbers
+come from :mod:`iocs_sim.safety_experiment`.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from iocs_sim.experiments import (
     experiment_a,
     experiment_b,
     experiment_c,
+    experiment_s,
     progress_steps,
 )
 from iocs_sim.report_document import write_report
 from iocs_sim.report_figures import draw_figures
 
-EXPERIMENTS = {'A': experiment_a, 'B': experiment_b, 'C': experiment_c}
+EXPERIMENTS = {'A': experiment_a, 'B': experiment_b, 'C': experiment_c, 'safety': experiment_s}
 
 
 def _advance(bar: Any, label: str, done_before: int) -> Callable[[int], None]:
@@ -38,7 +40,7 @@ def _advance(bar: Any, label: str, done_before: int) -> Callable[[int], None]:
 
 def reproduce(output: str | Path, config_dir: str | Path, quick: bool = False, workers: int = 2,
               rounds_c: int | None = None, show: Callable[[str], None] | None = None) -> Path:
-    """Run experiments A, B, C, write report.md, report.json and the figures into ``output``."""
+    """Run experiments A, B, C and the safety table, write report.md, report.json and the figures into ``output``."""
     from tqdm import tqdm
 
     cfg = ReproduceConfig(Path(config_dir), workers=workers)
@@ -59,7 +61,7 @@ def reproduce(output: str | Path, config_dir: str | Path, quick: bool = False, w
             results[label] = experiment(cfg, _advance(bar, label, done))
             timings[label] = time.monotonic() - start
             done += steps[label]
-        rep = Reproduction(cfg, results['A'], results['B'], results['C'])
+        rep = Reproduction(cfg, results['A'], results['B'], results['C'], results['safety'])
         start = time.monotonic()
         bar.set_postfix_str('figures')
         figures = draw_figures(out, rep)

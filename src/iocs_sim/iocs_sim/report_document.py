@@ -19,11 +19,13 @@ from iocs_sim.claims import Claim, paper_claims
 from iocs_sim.experiments import CHECK_TICK, CMAE_READINGS, Reproduction, VariantResult, sweep_table
 from iocs_sim.formatting import interquartile, number, percent
 from iocs_sim.report_figures import Figure
+from iocs_sim.safety_experiment import markdown as safety_markdown
 
 
 def report_data(rep: Reproduction, claims: Sequence[Claim], timings: dict[str, float], quick: bool) -> dict[str, Any]:
-    """Everything of ``report.json``: sizes, timings, A and B per variant, C per N and raw, the claims."""
-    return {
+    """Everything of ``report.json``: sizes, timings, A and B per variant, C per N and raw, the claims, and the
+    safety table (key ``safety``) when it was run."""
+    data = {
         'config': {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(rep.config).items()},
         'quick': quick,
         'timings_s': timings,
@@ -34,6 +36,9 @@ def report_data(rep: Reproduction, claims: Sequence[Claim], timings: dict[str, f
               'per_n_clipped': {str(k): v for k, v in sweep_table(rep.c, 'clipped').items()}, 'raw': rep.c},
         'claims': [dataclasses.asdict(c) for c in claims],
     }
+    if rep.safety is not None:
+        data['safety'] = rep.safety
+    return data
 
 
 def variant_table(results: dict[str, VariantResult], after_switch: bool = False) -> list[str]:
@@ -129,7 +134,10 @@ def report_markdown(rep: Reproduction, claims: Sequence[Claim], figures: Sequenc
         table = sweep_table(rep.c, reference)
         if table:
             md += [f'### {title}', '', *sweep_markdown(table, lam), '']
-    md += [*_figures(figures, 'C'), '## Timings', '', *[f'- {k}: {v:.1f} s' for k, v in timings.items()], '']
+    md += _figures(figures, 'C')
+    if rep.safety is not None:
+        md += safety_markdown(rep.safety)
+    md += ['## Timings', '', *[f'- {k}: {v:.1f} s' for k, v in timings.items()], '']
     return '\n'.join(md)
 
 

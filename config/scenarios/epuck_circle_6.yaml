@@ -1,0 +1,38 @@
+# Scenario C's circle of six (radius 120 px = 0.3 m) on e-pucks: wheel saturation and the clipped
+# eq. 21, as epuck_static; neighbours on the circle are 0.3 m apart, bodies 74 mm across.
+# Run: iocs run epuck_circle_6 --hardware emulated
+name: epuck_circle_6
+description: Six e-pucks to a circle of radius 0.3 m in the 1.6 x 1.2 m arena.
+agents: 6
+phases:
+  - start_tick: 0
+    desired: [[320, 360], [216.077, 300], [216.077, 180], [320, 120], [423.923, 180], [423.923, 300]]
+units: px
+metres_per_pixel: 0.0025
+arena: {width: 640, height: 480, enforce_bounds: false}
+graph: two_predecessor
+desired_heading: 0.0
+gains: ../gains/table1.yaml
+robot: ../robots/epuck.yaml
+control:
+  dt: 0.02
+  update_step: 1.0
+  iocs: true
+  strategy: ncs
+  reference: clipped
+  dead_zone: 1.0e-6
+  nid_offset: 10.0
+  estimate_init: own_position
+  saturate_commands: true       # the agents command what the wheels can do
+initial:
+  seed: 1
+  x_range: [20, 620]
+  y_range: [20, 460]
+  leader_heading: 0.0
+run:
+  mode: free
+  max_ticks: 6000
+  convergence_box: 6.0
+  wall_timeout: 300.0
+  command_timeout: 0.25
+  sim_saturation: true
