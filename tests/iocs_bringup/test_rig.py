@@ -7,7 +7,17 @@ from conftest import REPO, SCENARIOS
 
 from epuck_bridge.config import load_hardware
 from iocs_agent.scenario import load_scenario
-from iocs_bringup.rig import BACKENDS, RigError, RigOptions, backend_for, config_dir, rig_for, ros_parameters
+from iocs_bringup.rig import (
+    BACKENDS,
+    LOCALHOST_PARTICIPANT_LIMIT,
+    RigError,
+    RigOptions,
+    backend_for,
+    config_dir,
+    discovery_for,
+    rig_for,
+    ros_parameters,
+)
 from iocs_vision.config import load_camera_config
 
 RUN = Path('/tmp/iocs-rig-test-run')
@@ -87,14 +97,67 @@ def test_unknown_or_impossible_backends_are_refused():
     assert set(BACKENDS) >= {'sim', 'sim+camera', 'emulated', 'epuck'}
 
 
-def test_a_run_beyond_what_localhost_discovery_matches_is_refused():
-    backend = backend_for('sim')
-    n = 29  # + referee + sim + recorder + the orchestrator's monitor = 33
+def scenario_of_n(backend, n):
     desired = ', '.join(f'[{10 * k}, 10]' for k in range(n))
-    sc = scenario_of(backend, extra=(f'agents={n}', f'phases=[{{start_tick: 0, desired: [{desired}]}}]'))
-    with pytest.raises(RigError, match='at most 32'):
-        rig_for(sc, backend, RigOptions(RUN))
-    assert rig_for(sc, backend, RigOptions(RUN, record=False)).participants == 32
+    return scenario_of(backend, extra=(f'agents={n}', f'phases=[{{start_tick: 0, desired: [{desired}]}}]'))
+
+
+def test_a_run_beyond_what_localhost_discovery_matches_gets_a_discovery_server_or_is_refused():
+    backend = backend_for('sim')
+    sc = scenario_of_n(backend, 29)  # + referee + sim + recorder + the orchestrator's monitor = 33
+    assert rig_for(sc, backend, RigOptions(RUN)).discovery == 'server'
+    assert rig_for(sc, backend, RigOptions(RUN, discovery='server')).discovery == 'server'
+    with pytest.raises(RigError, match='at most 32.*--pack'):
+        rig_for(sc, backend, RigOptions(RUN, discovery='simple'))
+    small = rig_for(sc, backend, RigOptions(RUN, record=False))
+    assert small.participants == 32 and small.discovery == 'simple'
+    assert rig_for(sc, backend, RigOptions(RUN, record=False, discovery='server')).discovery == 'server'
+    with pytest.raises(RigError, match='discovery must be one of'):
+        rig_for(sc, backend, RigOptions(RUN, discovery='multicast'))
+
+
+def test_discovery_for_decides_on_the_participant_count():
+    assert discovery_for(LOCALHOST_PARTICIPANT_LIMIT, 'auto') == 'simple'
+    assert discovery_for(LOCALHOST_PARTICIPANT_LIMIT + 1, 'auto') == 'server'
+    assert discovery_for(3, 'server') == 'server'
+    assert discovery_for(3, 'simple') == 'simple'
+    with pytest.raises(RigError, match='needs 33 ROS processes'):
+        discovery_for(33, 'simple')
+
+
+def test_packed_agents_share_processes_but_stay_nodes_of_their_own():
+    backend = backend_for('sim')
+    sc = scenario_of_n(backend, 7)
+    rig = rig_for(sc, backend, RigOptions(RUN, pack=3))
+    agents = rig.by_role('agent')
+    assert [p.name for p in agents] == ['agents_0-2', 'agents_3-5', 'agents_6']
+    assert [p.module for p in agents] == ['iocs_agent.pack'] * 3
+    assert [p.args for p in agents] == [('--agents', '0,1,2'), ('--agents', '3,4,5'), ('--agents', '6')]
+    assert [[n.full_name for n in p.nodes] for p in agents] == [
+        [f'/agent_{i}/iocs_agent' for i in ids] for ids in ([0, 1, 2], [3, 4, 5], [6])]
+    unpacked = rig_for(sc, backend, RigOptions(RUN))
+    # The same nodes, the same publisher rules and the same parameters, in fewer processes.
+    assert rig.expected_nodes() == unpacked.expected_nodes()
+    assert ('iocs_agent', '/agent_4') in rig.expected_nodes()
+    assert rig.publishers == unpacked.publishers
+    assert rig.publishers['/agent_4/state'] == {'/agent_4/iocs_agent'}
+    assert rig.participants == unpacked.participants - 4
+    files = (Path('/x/scenario.yaml'), Path('/x/bag'))
+    assert ros_parameters(rig, *files) == ros_parameters(unpacked, *files)
+    assert ros_parameters(rig, *files)['/agent_5/iocs_agent']['ros__parameters'] == {
+        'agent_id': 5, 'pose_publishers': '/iocs_sim'}
+    assert all(p.more_nodes == () and p.args == () for p in unpacked.processes)
+    with pytest.raises(RigError, match='at least 1'):
+        rig_for(sc, backend, RigOptions(RUN, pack=0))
+
+
+def test_packing_brings_a_large_run_under_the_localhost_limit():
+    backend = backend_for('sim')
+    sc = scenario_of_n(backend, 64)
+    assert rig_for(sc, backend, RigOptions(RUN)).discovery == 'server'
+    packed = rig_for(sc, backend, RigOptions(RUN, pack=8))
+    assert packed.participants == 8 + 4 and packed.discovery == 'simple'
+    assert len(packed.expected_nodes()) == 64 + 3
 
 
 def test_the_params_file_gives_every_node_its_own_parameters():

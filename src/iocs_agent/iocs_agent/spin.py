@@ -1,14 +1,40 @@
-"""The one ``main`` of every node process: init, spin until SIGINT/SIGTERM, clean up in finally."""
+"""The one ``main`` of every node process, and the one place the executor is chosen.
+
+:func:`run_node` (one node) and :func:`run_nodes` (several nodes, e.g. packed agents) init rclpy,
+create the nodes, spin them on one executor until SIGINT/SIGTERM, and clean up in ``finally``.
+
+The executor is ``IOCS_EXECUTOR`` from the environment (default :data:`DEFAULT_EXECUTOR`):
+
+``events``   rclpy's C++ ``EventsExecutor``, spun with a timeout (see :func:`spin`)
+``single``   rclpy's ``SingleThreadedExecutor`` (rebuilds its wait set in Python for every message)
+``multi``    rclpy's ``MultiThreadedExecutor`` (2 threads)
+``waitset``  :class:`WaitSetExecutor`, a lean loop of ours over one rcl wait set
+
+Measured on this 2-core machine (docs/scaling.md, bench/scale.py): the events executor costs the
+least CPU per message and per node. The faults it showed here before (it ignored SIGINT and SIGTERM,
+and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
+timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
+
+Signals: SIGINT and SIGTERM set a flag that ends the loop between two callbacks (at most
+:data:`SPIN_PERIOD` later). rclpy's own handlers raise KeyboardInterrupt inside whichever callback
+runs, which the events executor logs as a FATAL error with a traceback before it ends the process.
+"""
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 
 # Keyword defaults of the nodes that work every tick. Parameters are read once at start-up, and the
 # six parameter services per node sit in every wait of the executor: without them lock-step runs
@@ -16,46 +42,238 @@ from rclpy.node import Node
 # to get them back (e.g. for `ros2 param` on an apt install).
 NODE_DEFAULTS: dict[str, object] = {'start_parameter_services': False}
 
+EXECUTOR_ENV = 'IOCS_EXECUTOR'
+EXECUTORS = ('events', 'single', 'multi', 'waitset')
+DEFAULT_EXECUTOR = 'events'
+# s per spin_once of the events executor: its spin() without a timeout busy-loops and never returns
+# to Python, so signals were never handled; a timeout bounds how late a signal is seen.
+SPIN_PERIOD = 0.2
+
+
+def executor_kind(environ: dict[str, str] | None = None) -> str:
+    """The executor named by ``IOCS_EXECUTOR`` (default :data:`DEFAULT_EXECUTOR`).
+
+    Raises:
+        ValueError: an unknown name.
+    """
+    kind = (os.environ if environ is None else environ).get(EXECUTOR_ENV, '') or DEFAULT_EXECUTOR
+    if kind not in EXECUTORS:
+        raise ValueError(f'{EXECUTOR_ENV}={kind!r}: must be one of {", ".join(EXECUTORS)}')
+    return kind
+
+
+def make_executor(kind: str | None = None, context: Context | None = None) -> Any:
+    """An executor of the given kind (default :func:`executor_kind`) on ``context``."""
+    kind = kind or executor_kind()
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind == 'multi':
+        return MultiThreadedExecutor(num_threads=2, context=context)
+    if kind == 'waitset':
+        return WaitSetExecutor(context=context)
+    raise ValueError(f'unknown executor {kind!r}: must be one of {", ".join(EXECUTORS)}')
+
+
+def spin(executor: Any, context: Context | None = None, stop: Callable[[], bool] = lambda: False) -> None:
+    """Spin until ``stop()`` holds or the context is shut down.
+
+    Always ``spin_once`` with a timeout: the events executor's ``spin()`` busy-loops and does not
+    see signals (see the module docstring); the others behave the same either way.
+    """
+    context = context or executor.context
+    while context.ok() and not stop():
+        executor.spin_once(timeout_sec=SPIN_PERIOD)
+
+
+class StopSignals:
+    """While installed, SIGINT and SIGTERM only set :attr:`received` (see the module docstring)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.received = signum
+
+    def __call__(self) -> bool:
+        return self.received is not None
+
+    def __enter__(self) -> StopSignals:
+        for sig in self.SIGNALS:
+            self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _doc_of(factory: Callable[..., Any]) -> str:
+    return (sys.modules.get(getattr(factory, '__module__', '')) or sys.modules['__main__']).__doc__ or ''
+
 
 def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None) -> int:
     """Create the node with ``factory`` and spin it; a ``ValueError`` while creating it (bad config)
     is printed as ``prog: message`` and gives exit code 2.
 
     The node may define ``shutdown()``, called before it is destroyed (e.g. to stop a robot).
-    rclpy 7.1.6's EventsExecutor is not used: here it ignored SIGINT, busy-looped and lost the
-    first messages of transient-local topics. ``-h``/``--help`` (before any ``--ros-args``) prints the
-    node module's docstring, which lists the parameters.
+    ``-h``/``--help`` (before any ``--ros-args``) prints the node module's docstring, which lists the
+    parameters.
     """
     argv = list(sys.argv[1:] if args is None else args)
     own = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
     if '-h' in own or '--help' in own:
-        doc = (sys.modules.get(getattr(factory, '__module__', '')) or sys.modules['__main__']).__doc__ or ''
-        print(f'usage: {prog} [--ros-args -p NAME:=VALUE ... | --params-file FILE]\n\n{doc.strip()}')
+        print(f'usage: {prog} [--ros-args -p NAME:=VALUE ... | --params-file FILE]\n\n{_doc_of(factory).strip()}')
         return 0
-    rclpy.init(args=args)
-    node: Node | None = None
+    return run_nodes([factory], prog, args)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], prog: str, args: list[str] | None = None) -> int:
+    """Create one node per factory, in order, and spin them all on one executor (see :func:`run_node`).
+
+    A ``ValueError`` while creating any of them destroys those already created and gives exit code 2.
+    """
     try:
-        node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
+        kind = executor_kind()
     except ValueError as exc:
-        if node is not None:
-            raise
         print(f'{prog}: {exc}', file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (RCLError, RuntimeError):
-        # A signal shut the context down while a callback was publishing or taking a message
-        # (rclpy raises RuntimeError from take_message then): a normal exit.
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            shutdown = getattr(node, 'shutdown', None)
-            if callable(shutdown):
-                shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopSignals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        nodes: list[Node] = []
+        try:
+            try:
+                for factory in factories:
+                    nodes.append(factory())
+            except ValueError as exc:
+                print(f'{prog}: {exc}', file=sys.stderr)
+                return 2
+            executor = make_executor(kind)
+            for node in nodes:
+                executor.add_node(node)
+            spin(executor, stop=stop)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except (RCLError, RuntimeError):
+            # The context was shut down while a callback was publishing or taking a message (rclpy
+            # raises RuntimeError from take_message then): a normal exit.
+            if rclpy.ok():
+                raise
+        finally:
+            for node in nodes:
+                shutdown = getattr(node, 'shutdown', None)
+                if callable(shutdown):
+                    shutdown()
+                node.destroy_node()
+            rclpy.try_shutdown()
     return 0
+
+
+class WaitSetExecutor:
+    """A lean single-threaded loop over one rcl wait set (subscriptions, timers, services, guards).
+
+    What rclpy's executors do per wait in Python (a generator, a Task per ready entity, the wait set
+    built again from every node's entities) is cut to: rebuild the wait set only when the nodes'
+    entities change, wait, and call the callbacks of what is ready, directly. No callback groups,
+    coroutines or waitables (QoS event handlers): nodes whose per-tick endpoints have no event
+    handlers (:mod:`iocs_agent.qos`) lose nothing.
+    """
+
+    def __init__(self, context: Context | None = None) -> None:
+        from rclpy.guard_condition import GuardCondition
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.signals import SignalHandlerGuardCondition
+
+        self._rclpy = rclpy_implementation
+        self.context = context or rclpy.get_default_context()
+        self._nodes: list[Node] = []
+        self._wake = GuardCondition(None, None, context=self.context)
+        self._sigint = SignalHandlerGuardCondition(context=self.context)
+        self.context.on_shutdown(self.wake)
+        self._signature: tuple[int, ...] = ()
+        self._wait_set: Any = None
+        self._subs: dict[int, Any] = {}
+        self._timers: dict[int, Any] = {}
+        self._services: dict[int, Any] = {}
+
+    def add_node(self, node: Node) -> bool:
+        if node in self._nodes:
+            return False
+        self._nodes.append(node)
+        self.wake()
+        return True
+
+    def remove_node(self, node: Node) -> None:
+        if node in self._nodes:
+            self._nodes.remove(node)
+            self.wake()
+
+    def get_nodes(self) -> list[Node]:
+        return list(self._nodes)
+
+    def wake(self) -> None:
+        try:
+            self._wake.trigger()
+        except Exception:  # noqa: BLE001 - already destroyed at shutdown
+            pass
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        self._nodes.clear()
+        self._wait_set = None
+        return True
+
+    def _rebuild(self) -> None:
+        subs = [s for n in self._nodes for s in n.subscriptions]
+        timers = [t for n in self._nodes for t in n.timers]
+        services = [s for n in self._nodes for s in n.services]
+        self._subs = {s.handle.pointer: s for s in subs}
+        self._timers = {t.handle.pointer: t for t in timers}
+        self._services = {s.handle.pointer: s for s in services}
+        self._wait_set = self._rclpy.WaitSet(len(subs), 2, len(timers), 0, len(services), 0, self.context.handle)
+
+    def _current_signature(self) -> tuple[int, ...]:
+        return tuple(len(n._subscriptions) + 1000 * len(n._timers) + 1000000 * len(n._services)  # noqa: SLF001
+                     for n in self._nodes)
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        signature = self._current_signature()
+        if signature != self._signature or self._wait_set is None:
+            self._rebuild()
+            self._signature = signature
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self._subs.values():
+            ws.add_subscription(sub.handle)
+        for timer in self._timers.values():
+            ws.add_timer(timer.handle)
+        for srv in self._services.values():
+            ws.add_service(srv.handle)
+        ws.add_guard_condition(self._wake.handle)
+        ws.add_guard_condition(self._sigint.handle)
+        ws.wait(-1 if timeout_sec is None else int(timeout_sec * 1e9))
+        if not self.context.ok():
+            raise ExternalShutdownException()
+        for pointer in ws.get_ready_entities('timer'):
+            timer = self._timers[pointer]
+            if timer.handle.is_timer_ready():
+                timer.handle.call_timer()
+                timer.callback()
+        for pointer in ws.get_ready_entities('subscription'):
+            sub = self._subs[pointer]
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is not None:
+                if sub._callback_type is Subscription.CallbackType.MessageOnly:  # noqa: SLF001
+                    sub.callback(taken[0])
+                else:
+                    sub.callback(*taken)
+        for pointer in ws.get_ready_entities('service'):
+            srv = self._services[pointer]
+            request, header = srv.handle.service_take_request(srv.srv_type.Request)
+            if header is not None:
+                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)

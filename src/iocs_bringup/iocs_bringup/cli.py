@@ -168,6 +168,11 @@ def main(argv: list[str] | None = None) -> int:
                                              'no vision node, poses from your own camera node)')
     p_run.add_argument('--view', action='store_true', help='live view: a web page on 127.0.0.1 and RViz markers')
     p_run.add_argument('--view-port', type=int, default=8765, help='port of the live view (default 8765)')
+    p_run.add_argument('--pack', type=int, default=1, metavar='K',
+                       help='K agents per process, each still its own node (default 1: one process per agent)')
+    p_run.add_argument('--discovery', choices=('auto', 'simple', 'server'), default='auto',
+                       help='auto (default): a discovery server on 127.0.0.1 when the run has more than 32 '
+                            'processes; simple: never; server: always (docs/scaling.md)')
     p_view = sub.add_parser('view', help='live view of a running system: web page and /iocs/markers')
     p_view.add_argument('--port', type=int, default=8765)
     p_view.add_argument('--domain-id', type=int, help="ROS_DOMAIN_ID of the run to watch (default: the environment's)")
@@ -228,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         result = run(path, overrides, output_dir=args.output, domain_id=args.domain_id,
                      discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed,
                      view_port=args.view_port if args.view else None, hardware=args.hardware,
-                     hardware_file=args.hardware_file, camera=args.camera, camera_file=args.camera_file)
+                     hardware_file=args.hardware_file, camera=args.camera, camera_file=args.camera_file,
+                     pack=args.pack, discovery=args.discovery)
     except ScenarioError as exc:
         print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
         return EXIT_ERROR

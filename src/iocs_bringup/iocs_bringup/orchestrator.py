@@ -42,7 +42,9 @@ from std_srvs.srv import Trigger
 from iocs_agent import names
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
+from iocs_agent.spin import make_executor
 from iocs_agent.units import m_to_px
+from iocs_bringup.discovery import SUPER_CLIENT_ROLES, DiscoveryError, DiscoveryServer, start_server
 from iocs_bringup.monitor import MonitorNode
 from iocs_bringup.processes import Child, DomainError, claim_domain, ros_environment, scoped_environment, stop_children
 from iocs_bringup.rig import Backend, ProcessSpec, Rig, RigError, RigOptions, backend_for, config_dir, ros_parameters
@@ -90,6 +92,7 @@ class RunResult:
     metres_per_pixel: float = 1.0
     run_time: float = 0.0  # s from the start of tick 0 to the end
     cpu_seconds: dict[str, float] = field(default_factory=dict)  # user + system CPU of each child
+    startup_cpu_seconds: dict[str, float] = field(default_factory=dict)  # the same, until tick 0 was started
     events: list[str] = field(default_factory=list)  # what happened on the way (dead-man stops, warnings)
 
     @property
@@ -128,6 +131,8 @@ def run(
     camera: bool = False,
     camera_file: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
+    pack: int = 1,
+    discovery: str = 'auto',
 ) -> RunResult:
     """Run a scenario end to end and return its result.
 
@@ -156,6 +161,10 @@ def run(
             (sim) or config/camera/webcam.yaml (epuck); ``'external'`` with ``epuck``: start no
             vision node and wait for someone else's poses on ``/agent_<i>/pose``.
         progress: called with a one-line status about once a second; default: stderr.
+        pack: agents per agent process (``iocs_agent.pack``); 1: one process per agent.
+        discovery: ``auto`` (a discovery server on the loopback when the run has more DDS participants
+            than LOCALHOST discovery matches), ``simple`` (never; such a run is refused) or ``server``
+            (always); see :mod:`iocs_bringup.discovery`.
 
     Raises:
         ScenarioError: the scenario is invalid (nothing was started).
@@ -166,7 +175,7 @@ def run(
     stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
     run_dir = Path(output_dir) / f'{scenario.name}-{stamp}-{os.getpid()}'
     options = RigOptions(run_dir, record, seed, view_port, _camera_settings(backend, camera_file),
-                         _hardware(backend, hardware_file, scenario.num_agents))
+                         _hardware(backend, hardware_file, scenario.num_agents), pack=pack, discovery=discovery)
     rig = build_rig(scenario, backend, options)
     try:
         claim = claim_domain(domain_id)
@@ -255,6 +264,8 @@ class _Execution:
         self.tracker = ConvergenceTracker(scenario.formation, scenario.control, scenario.run.convergence_box,
                                           scenario.run.max_ticks, scenario.arena)
         self._stopped_devices: set[str] = set()
+        self.discovery_server: DiscoveryServer | None = None
+        self.startup_cpu: dict[str, float] = {}
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -265,19 +276,21 @@ class _Execution:
     def execute(self, startup_timeout: float, stop_on_convergence: bool) -> RunResult:
         sc = self.scenario
         context = rclpy.Context()
-        # This process joins the run's graph too (the monitor): same domain and discovery range.
-        with scoped_environment({'ROS_AUTOMATIC_DISCOVERY_RANGE': self.discovery_range,
-                                 'ROS_DOMAIN_ID': str(self.domain)}):
-            rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
         monitor: MonitorNode | None = None
         started = time.monotonic()
         reason = 'error: not started'
         ticking = None
         restore_signals = _raise_on_sigterm()
         try:
-            monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
+            own_env = self._start_discovery_server()
+            # This process joins the run's graph too (the monitor): same domain and discovery range. Fast DDS
+            # reads ROS_DISCOVERY_SERVER when the context's participant is made, with its first node.
+            with scoped_environment({'ROS_AUTOMATIC_DISCOVERY_RANGE': self.discovery_range,
+                                     'ROS_DOMAIN_ID': str(self.domain), **own_env}):
+                rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
+                monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
             self._publishers = PublisherWatch(monitor)
-            executor = rclpy.executors.SingleThreadedExecutor(context=context)
+            executor = make_executor(context=context)
             executor.add_node(monitor)
             self._start_children(startup_timeout)
             self.show(f'{sc.name}: started {len(self.children)} processes ({self.rig.backend}, '
@@ -290,10 +303,11 @@ class _Execution:
             self._wait_for_graph(monitor, executor, startup_timeout)
             self._call_start(monitor, executor)
             ticking = time.monotonic()
+            self.startup_cpu = {child.name: child.cpu_seconds() for _, child in self.children}
             reason = self._watch(monitor, executor, stop_on_convergence)
         except KeyboardInterrupt:
             reason = 'interrupted'
-        except RunError as exc:
+        except (RunError, DiscoveryError) as exc:
             reason = f'error: {exc}'
         finally:
             run_time = time.monotonic() - ticking if ticking is not None else 0.0
@@ -310,6 +324,8 @@ class _Execution:
             if monitor is not None:
                 monitor.destroy_node()
             rclpy.try_shutdown(context=context)
+            if self.discovery_server is not None:
+                self.discovery_server.stop()
             restore_signals()
         t = self.tracker
         return RunResult(
@@ -319,7 +335,7 @@ class _Execution:
             backend=self.rig.backend, phase_ticks=dict(t.phase_ticks), max_excursion_m=t.max_excursion,
             at_convergence=t.converged.as_dict() if t.converged else None,
             final=t.last.as_dict() if t.last else None, metres_per_pixel=sc.metres_per_pixel,
-            run_time=run_time, cpu_seconds=cpu, events=list(self.events))
+            run_time=run_time, cpu_seconds=cpu, startup_cpu_seconds=dict(self.startup_cpu), events=list(self.events))
 
     def _start_children(self, timeout: float) -> None:
         py = sys.executable
@@ -331,10 +347,26 @@ class _Execution:
                     missing = [str(p) for p in spec.start_after if not p.exists()]
                     raise RunError(f'{spec.name} waits for {", ".join(missing)}, which did not appear')
                 time.sleep(0.02)
-            argv = [py, '-m', spec.module, '--ros-args', '--params-file', str(self.params_file)]
-            if spec.namespace != '/':
+            argv = [py, '-m', spec.module, *spec.args, '--ros-args', '--params-file', str(self.params_file)]
+            if spec.namespace != '/' and not spec.more_nodes:
                 argv += ['-r', f'__ns:={spec.namespace}']
-            self.children.append((spec, Child(spec.name, argv, self.env, self.run_dir / 'logs' / f'{spec.name}.log')))
+            self.children.append((spec, Child(spec.name, argv, self._child_env(spec),
+                                              self.run_dir / 'logs' / f'{spec.name}.log')))
+
+    def _start_discovery_server(self) -> dict[str, str]:
+        """Start the run's discovery server if the rig asks for one; returns this process's client variables."""
+        if self.rig.discovery != 'server':
+            return {}
+        self.discovery_server = start_server(self.domain, self.run_dir)
+        self.show(f'{self.scenario.name}: discovery server on {self.discovery_server.address}:'
+                  f'{self.discovery_server.port} (pid {self.discovery_server.pid}) for {self.rig.participants} '
+                  'participants')
+        return self.discovery_server.client_environment(super_client=True)
+
+    def _child_env(self, spec: ProcessSpec) -> dict[str, str]:
+        if self.discovery_server is None:
+            return self.env
+        return {**self.env, **self.discovery_server.client_environment(spec.role in SUPER_CLIENT_ROLES)}
 
     # -- waiting -----------------------------------------------------------------------------
 

@@ -37,7 +37,8 @@ class DomainError(RuntimeError):
 def participant_ports(domain_id: int) -> range:
     """UDP ports of the discovery (metatraffic unicast) sockets of a domain's participants (RTPS spec)."""
     first = _PORT_BASE + _DOMAIN_GAIN * domain_id + _UNICAST_OFFSET
-    return range(first, first + _PARTICIPANT_GAIN * _PARTICIPANTS_PROBED, _PARTICIPANT_GAIN)
+    # The last domains' ranges would pass 65535: no participant can hold a port there.
+    return range(first, min(first + _PARTICIPANT_GAIN * _PARTICIPANTS_PROBED, 65536), _PARTICIPANT_GAIN)
 
 
 def _port_taken(port: int) -> bool:

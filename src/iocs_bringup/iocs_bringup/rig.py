@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,11 @@ from iocs_agent.scenario import Scenario
 
 # LOCALHOST discovery of the Fast DDS in the wheels matches at most this many participants.
 LOCALHOST_PARTICIPANT_LIMIT = 32
+# How a run's participants find each other (RigOptions.discovery, ``iocs run --discovery``):
+# ``simple``: Fast DDS's own (ROS_AUTOMATIC_DISCOVERY_RANGE), at most LOCALHOST_PARTICIPANT_LIMIT;
+# ``server``: a Fast DDS discovery server of the run on the loopback (iocs_bringup.discovery);
+# ``auto``: ``server`` when the run has more participants than ``simple`` matches, else ``simple``.
+DISCOVERY_MODES = ('auto', 'simple', 'server')
 
 
 def config_dir() -> Path:
@@ -43,8 +48,21 @@ class RigError(ValueError):
 
 
 @dataclass(frozen=True)
+class NodeSpec:
+    """One ROS node of a process: its name, namespace and ROS parameters."""
+
+    node: str
+    namespace: str = '/'
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def full_name(self) -> str:
+        return full_node_name(self.node, self.namespace)
+
+
+@dataclass(frozen=True)
 class ProcessSpec:
-    """One child process of a run, running one ROS node.
+    """One child process of a run, running one ROS node (or several: ``more_nodes``).
 
     Attributes:
         name: the process's name in logs and messages (``sim``, ``agent_2``, ``bridge_0``...).
@@ -56,6 +74,9 @@ class ProcessSpec:
         role: what the process is for: ``agent``, ``pose_source``, ``referee``, ``recorder``, ``bridge``,
             ``camera``, ``vision`` or ``view``.
         device: the robot device a bridge drives (for the dead-man stop when the bridge dies).
+        more_nodes: further nodes of the same process (packed agents, :mod:`iocs_agent.pack`); a
+            process with several nodes gets no ``__ns`` remapping (each node has its namespace).
+        args: the module's own arguments, before ``--ros-args`` (e.g. ``--agents 0,1``).
     """
 
     name: str
@@ -66,11 +87,18 @@ class ProcessSpec:
     start_after: tuple[Path, ...] = ()
     role: str = ''
     device: str = ''
+    more_nodes: tuple[NodeSpec, ...] = ()
+    args: tuple[str, ...] = ()
 
     @property
     def full_name(self) -> str:
-        """The node's fully qualified name (``/agent_0/iocs_agent``, ``/iocs_sim``)."""
+        """The (first) node's fully qualified name (``/agent_0/iocs_agent``, ``/iocs_sim``)."""
         return full_node_name(self.node, self.namespace)
+
+    @property
+    def nodes(self) -> tuple[NodeSpec, ...]:
+        """Every node of the process, the first one first."""
+        return (NodeSpec(self.node, self.namespace, self.parameters), *self.more_nodes)
 
 
 @dataclass(frozen=True)
@@ -85,6 +113,7 @@ class Rig:
         truth_topics: per agent, the pose topic that tells where the robot really is (the simulator's
             or the emulator's truth where one exists, else the pose source's), judged by the monitor.
         camera: a vision node measures the poses (progress hints name the camera when poses stop).
+        discovery: ``simple`` or ``server`` (the run starts a discovery server, see DISCOVERY_MODES).
     """
 
     backend: str
@@ -93,10 +122,11 @@ class Rig:
     publishers: dict[str, frozenset[str]]
     truth_topics: tuple[str, ...]
     camera: bool = False
+    discovery: str = 'simple'
 
     def expected_nodes(self) -> set[tuple[str, str]]:
         """(node, namespace) of every node the run waits for."""
-        return {(p.node, p.namespace) for p in self.processes}
+        return {(n.node, n.namespace) for p in self.processes for n in p.nodes}
 
     @property
     def participants(self) -> int:
@@ -118,6 +148,8 @@ class RigOptions:
         view_port: start the live view on this port.
         camera: the vision node's settings (``iocs_vision.config.CameraConfig``), or None.
         hardware: the robots of the ``epuck`` backend (``epuck_bridge.config.Hardware``), or None.
+        pack: agents per agent process (1: one process each; K: ``iocs_agent.pack`` processes of K).
+        discovery: one of DISCOVERY_MODES.
     """
 
     run_dir: Path
@@ -126,6 +158,8 @@ class RigOptions:
     view_port: int | None = None
     camera: Any = None
     hardware: Any = None
+    pack: int = 1
+    discovery: str = 'auto'
 
 
 @dataclass(frozen=True)
@@ -175,6 +209,14 @@ class _Builder:
         self.processes.append(spec)
         for topic in publishes:
             self.publishers.setdefault(topic, set()).add(spec.full_name)
+        return spec
+
+    def add_packed(self, spec: ProcessSpec, publishes: Mapping[str, tuple[str, ...]]) -> ProcessSpec:
+        """A process of several nodes; ``publishes``: full node name -> the topics it publishes."""
+        self.processes.append(spec)
+        for node, topics in publishes.items():
+            for topic in topics:
+                self.publishers.setdefault(topic, set()).add(node)
         return spec
 
     def seed_parameters(self) -> dict[str, Any]:
@@ -285,10 +327,7 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         b.add(ProcessSpec('view', 'iocs_bringup.live', names.VIEW_NODE, parameters={'port': int(options.view_port)},
                           role='view'), publishes=(names.MARKERS_TOPIC,))
     pose_sources = ','.join(sorted(b.publishers.get(names.pose_topic(0), ())))
-    for i in range(n):
-        b.add(ProcessSpec(f'agent_{i}', 'iocs_agent.node', names.AGENT_NODE, names.agent_namespace(i),
-                          parameters={'agent_id': i, 'pose_publishers': pose_sources}, role='agent'),
-              publishes=(names.state_topic(i), names.cmd_topic(i)))
+    _add_agents(b, pose_sources, options.pack)
     b.record.update({names.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', names.SCENARIO_TOPIC: 'std_msgs/msg/String'})
     if scenario.run.mode == 'lockstep':
         b.record[names.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
@@ -299,22 +338,66 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
     rig = b.rig(backend.name)
     if not options.record:
         rig = Rig(rig.backend, rig.processes, {}, rig.publishers, rig.truth_topics, rig.camera)
-    if rig.participants > LOCALHOST_PARTICIPANT_LIMIT:
-        raise RigError(f'this run needs {rig.participants} ROS processes ({n} agents); with LOCALHOST discovery '
-                       f'Fast DDS matches at most {LOCALHOST_PARTICIPANT_LIMIT}: use fewer agents')
-    return rig
+    return replace(rig, discovery=discovery_for(rig.participants, options.discovery))
+
+
+def _add_agents(b: _Builder, pose_sources: str, pack: int) -> None:
+    """One process per agent (``pack`` 1), or processes of ``pack`` agents each (the last one may hold fewer)."""
+    if pack < 1:
+        raise RigError(f'pack must be at least 1 agent per process, got {pack}')
+
+    def agent(i: int) -> NodeSpec:
+        return NodeSpec(names.AGENT_NODE, names.agent_namespace(i), {'agent_id': i, 'pose_publishers': pose_sources})
+
+    def publishes(i: int) -> tuple[str, ...]:
+        return (names.state_topic(i), names.cmd_topic(i))
+
+    if pack == 1:
+        for i in range(b.n):
+            a = agent(i)
+            b.add(ProcessSpec(f'agent_{i}', 'iocs_agent.node', a.node, a.namespace, parameters=a.parameters,
+                              role='agent'), publishes=publishes(i))
+        return
+    from iocs_agent.pack import format_agents
+
+    for first in range(0, b.n, pack):
+        ids = list(range(first, min(first + pack, b.n)))
+        nodes = [agent(i) for i in ids]
+        name = f'agents_{ids[0]}' if len(ids) == 1 else f'agents_{ids[0]}-{ids[-1]}'
+        b.add_packed(ProcessSpec(name, 'iocs_agent.pack', nodes[0].node, nodes[0].namespace,
+                                 parameters=nodes[0].parameters, role='agent', more_nodes=tuple(nodes[1:]),
+                                 args=('--agents', format_agents(ids))),
+                     {a.full_name: publishes(i) for i, a in zip(ids, nodes, strict=True)})
+
+
+def discovery_for(participants: int, mode: str) -> str:
+    """``simple`` or ``server`` for a run of ``participants`` DDS participants (see DISCOVERY_MODES).
+
+    Raises:
+        RigError: an unknown mode, or ``simple`` for more participants than LOCALHOST discovery matches.
+    """
+    if mode not in DISCOVERY_MODES:
+        raise RigError(f'discovery must be one of {", ".join(DISCOVERY_MODES)}, got {mode!r}')
+    if mode == 'auto':
+        return 'server' if participants > LOCALHOST_PARTICIPANT_LIMIT else 'simple'
+    if mode == 'simple' and participants > LOCALHOST_PARTICIPANT_LIMIT:
+        raise RigError(f'this run needs {participants} ROS processes; with LOCALHOST discovery Fast DDS matches at '
+                       f'most {LOCALHOST_PARTICIPANT_LIMIT}: pack agents (--pack K), or let the run start a '
+                       'discovery server (--discovery auto or server)')
+    return mode
 
 
 def ros_parameters(rig: Rig, scenario_file: Path, bag_path: Path | None) -> dict[str, Any]:
     """The run's params.yaml: ``scenario_file`` for every node, and each node's own parameters."""
     params: dict[str, Any] = {'/**': {'ros__parameters': {'scenario_file': str(scenario_file)}}}
     for spec in rig.processes:
-        own = dict(spec.parameters)
-        if spec.role == 'recorder':
-            if bag_path is None:
-                continue
-            own = {'bag_path': str(bag_path), 'topics': [f'{t}={m}' for t, m in rig.record_topics.items()],
-                   'flush_period': 0.5}
-        if own:
-            params[spec.full_name] = {'ros__parameters': own}
+        for node in spec.nodes:
+            own = dict(node.parameters)
+            if spec.role == 'recorder':
+                if bag_path is None:
+                    continue
+                own = {'bag_path': str(bag_path), 'topics': [f'{t}={m}' for t, m in rig.record_topics.items()],
+                       'flush_period': 0.5}
+            if own:
+                params[node.full_name] = {'ros__parameters': own}
     return params
