@@ -4,6 +4,7 @@ simulator, from the same initial poses, give the same trajectories to <= 1e-9 m 
 from pathlib import Path
 
 import numpy as np
+from conftest import SCENARIOS
 from rosbags.highlevel import AnyReader
 
 from iocs_agent.scenario import load_scenario
@@ -43,3 +44,29 @@ def test_distributed_lockstep_equals_batch(scenario_path, tmp_path, domain_id):
     assert worst <= 1e-9, f'largest difference {worst:.3g} m'
     # The run did something: the robots moved and converged.
     assert result.converged
+
+
+def test_distributed_lockstep_equals_batch_with_the_safety_stage(tmp_path, domain_id):
+    # E-puck bodies, wheel limits and the barrier stage; the sim node publishes each agent's nearby
+    # robots, the agents filter their commands with them. Seed 2: without the stage a body leaves the
+    # arena by 0.43 m in these ticks, so the stage has work to do.
+    overrides = [f'run.max_ticks={TICKS}', 'initial.seed=2', 'run.mode=lockstep', 'control.safety=barrier']
+    result = run(SCENARIOS / 'epuck_static.yaml', overrides, output_dir=tmp_path, domain_id=domain_id,
+                 stop_on_convergence=False, progress=lambda _line: None)
+    assert result.reason == 'max_ticks', result.reason
+    sc = load_scenario(Path(result.run_dir) / 'scenario.yaml')
+    assert sc.safety.kind == 'barrier'
+    recorded = bag_positions(Path(result.bag_path), sc.num_agents, sc.control.dt)
+    world = World.of_scenario(sc)
+    start = sc.initial.draw(sc.num_agents, min_separation=2.0 * world.body_radius)  # as the sim node draws
+    safe = simulate(sc.control, sc.formation, start, TICKS, sc.run.convergence_box, world=world, record=True,
+                    stop_when_converged=False, safety=sc.safety)
+    unsafe = simulate(sc.control, sc.formation, start, TICKS, sc.run.convergence_box, world=world, record=True,
+                      stop_when_converged=False)
+    assert len({k for k, _ in recorded}) == TICKS + 1
+    worst = max(float(np.hypot(*(recorded[(k, i)] - safe.poses[k, 0, i, :2])))
+                for k in range(TICKS + 1) for i in range(sc.num_agents))
+    assert worst <= 1e-9, f'largest difference {worst:.3g} m'
+    # The stage acted: it kept the bodies inside where the law alone did not.
+    assert np.abs(safe.poses[..., :2] - unsafe.poses[..., :2]).max() > 0.01
+    assert safe.body_excursion[0] == 0.0 < unsafe.body_excursion[0]

@@ -20,6 +20,7 @@ from iocs_sim.experiments import (
     sweep_table,
     variants_a,
 )
+from iocs_sim.safety_experiment import CASES, VARIANTS
 from iocs_sim.world import World
 
 
@@ -94,7 +95,8 @@ def tiny_config(**sizes):
 def test_progress_steps_are_the_progress_reports_of_each_experiment():
     cfg = tiny_config()
     steps = progress_steps(cfg)
-    assert steps == {'A': 5 + 2, 'B': 2, 'C': 1}
+    every_safety_row = sum(len(VARIANTS[variant_set]) for _, _, _, variant_set, _ in CASES)
+    assert steps == {'A': 5 + 2, 'B': 2, 'C': 1, 'safety': every_safety_row}
     for label, run in (('B', experiment_b), ('C', experiment_c)):
         calls = []
         run(cfg, calls.append)

@@ -28,6 +28,7 @@ from epuck_bridge.kinematics import EpuckGeometry
 from epuck_bridge.proximity import readings_from_discs
 from iocs_agent import names, qos
 from iocs_agent.conversions import pose_to_msg
+from iocs_agent.nearby import NearbyPublishers
 from iocs_agent.scenario import load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
@@ -81,6 +82,7 @@ class EmulatedRobotsNode(Node):
         prefix = str(self.get_parameter('pose_prefix').value)
         self.pose_pubs = [self.create_publisher(PoseStamped, prefix + names.pose_topic(i), pub_qos)
                           for i in range(sc.num_agents)]
+        self.nearby = NearbyPublishers(self, sc, enabled=not prefix)  # behind a camera the vision node senses
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS)
         self.started = False
         self.get_logger().info(f'{len(self.robots)} emulated {generation} robots: '
@@ -95,8 +97,10 @@ class EmulatedRobotsNode(Node):
 
     def _camera(self) -> None:
         stamp = self.get_clock().now().nanoseconds
-        for pub, robot in zip(self.pose_pubs, self.robots, strict=True):
-            pub.publish(pose_to_msg(robot.pose(), stamp))
+        poses = [robot.pose() for robot in self.robots]
+        self.nearby.publish(poses, stamp)
+        for pub, pose in zip(self.pose_pubs, poses, strict=True):
+            pub.publish(pose_to_msg(pose, stamp))
 
     def shutdown(self) -> None:
         for robot in self.robots:

@@ -31,8 +31,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray, Twist
+from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
@@ -42,6 +43,7 @@ from epuck_bridge.bridge import BridgeCore, CycleResult, run_loop
 from epuck_bridge.client import EpuckClient, open_transport
 from epuck_bridge.kinematics import EpuckGeometry, max_steps_per_second
 from iocs_agent import names, qos
+from iocs_agent.conversions import points_to_msg
 from iocs_agent.geometry import yaw_to_quaternion
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 
@@ -161,17 +163,9 @@ class BridgeNode(Node):
         self._publish(self.odom_pub, msg)
 
     def _publish_proximity(self, readings: tuple[int, ...]) -> None:
-        msg = PoseArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = self.body_frame
         points, angles = proximity.obstacle_points(readings)
-        for (x, y), angle in zip(points, angles, strict=True):
-            pose = Pose()
-            pose.position.x, pose.position.y = float(x), float(y)
-            q = yaw_to_quaternion(float(angle))
-            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(c) for c in q)
-            msg.poses.append(pose)
-        self._publish(self.proximity_pub, msg)
+        sensed = np.column_stack((points, angles))
+        self._publish(self.proximity_pub, points_to_msg(sensed, self.get_clock().now().nanoseconds, self.body_frame))
 
     @staticmethod
     def _publish(publisher: Any, msg: Any) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, PoseStamped, Twist
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseStamped, Twist
 from numpy.typing import NDArray
 
 from iocs_agent.formation import Formation, Phase
@@ -69,6 +69,48 @@ def msg_to_pose(msg: PoseStamped, frame: str | None = WORLD_FRAME) -> FloatArray
     if abs(norm - 1.0) > 0.01:
         raise ValueError(f'pose orientation is not a unit quaternion (norm {norm:.3g})')
     return np.array([msg.pose.position.x, msg.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+
+
+#: Most things a PoseArray of sensed robots or obstacle points may hold (a 64-robot fleet, 8 IR points).
+MAX_SENSED = 256
+
+
+def points_to_msg(points: FloatArray, stamp_ns: int, frame: str) -> PoseArray:
+    """Sensed things (M, 3) as ``(x [m], y [m], heading [rad])`` in ``frame`` (a body frame) as PoseArray."""
+    msg = PoseArray()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame
+    for x, y, heading in np.asarray(points, dtype=float).reshape(-1, 3):
+        pose = Pose()
+        pose.position.x, pose.position.y = float(x), float(y)
+        qx, qy, qz, qw = yaw_to_quaternion(float(heading))
+        pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = qx, qy, qz, qw
+        msg.poses.append(pose)
+    return msg
+
+
+def msg_to_points(msg: PoseArray, frame: str) -> FloatArray:
+    """(M, 3) ``(x, y, heading)`` of a PoseArray of sensed things in ``frame``.
+
+    Raises:
+        ValueError: another frame, more than :data:`MAX_SENSED` entries, or a non-finite or
+            non-rotation entry.
+    """
+    if msg.header.frame_id != frame:
+        raise ValueError(f'sensed points in frame {msg.header.frame_id[:40]!r}, expected {frame!r}')
+    if len(msg.poses) > MAX_SENSED:
+        raise ValueError(f'{len(msg.poses)} sensed points, at most {MAX_SENSED}')
+    out = np.empty((len(msg.poses), 3))
+    for k, pose in enumerate(msg.poses):
+        q = pose.orientation
+        parts = (pose.position.x, pose.position.y, q.x, q.y, q.z, q.w)
+        if not all(np.isfinite(parts)):
+            raise ValueError(f'sensed point {k} has non-finite parts: {parts}')
+        norm = float(np.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w))
+        if abs(norm - 1.0) > 0.01:
+            raise ValueError(f'sensed point {k}: orientation is not a unit quaternion (norm {norm:.3g})')
+        out[k] = (pose.position.x, pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w))
+    return out
 
 
 def _point(xy: FloatArray) -> Point:

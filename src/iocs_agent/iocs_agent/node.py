@@ -14,7 +14,10 @@ Parameters:
         referee; poses: ``pose_publishers``); a stranger stops the robot for good and is logged.
 
 Subscribes to ``/agent_<i>/pose`` of itself and of every agent it observes, their ``state``, and
-``/formation_goal``. Publishes ``state`` and ``cmd_vel`` in its namespace ``/agent_<i>``.
+``/formation_goal``; with the scenario's safety stage on (``control.safety: barrier``) also to its
+own ``/agent_<i>/nearby`` (robots within the sensing radius, from the pose source: the body frame
+``agent_<i>/base_link``) and ``/agent_<i>/proximity`` (the bridge's IR points), never to another
+agent's sensing. Publishes ``state`` and ``cmd_vel`` in its namespace ``/agent_<i>``.
 """
 
 from __future__ import annotations
@@ -25,15 +28,24 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PoseStamped, Twist
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import command_to_msg, is_lost, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
+from iocs_agent.conversions import (
+    command_to_msg,
+    is_lost,
+    msg_to_formation,
+    msg_to_points,
+    msg_to_pose,
+    stamp_to_ns,
+    state_to_msg,
+)
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError
+from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
@@ -101,6 +113,12 @@ class AgentNode(Node):
                                      sub_qos, event_callbacks=sub_events)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
+        self.safety = self.scenario.safety if self.scenario.safety.kind is not SafetyKind.NONE else None
+        if self.safety is not None:  # the own robot's sensing: never another agent's topics
+            self.create_subscription(PoseArray, names.nearby_topic(self.agent_id), self._on_nearby, sub_qos,
+                                     event_callbacks=sub_events)
+            self.create_subscription(PoseArray, names.proximity_topic(self.agent_id), self._on_proximity,
+                                     qos.subscriber_qos('free'), event_callbacks=sub_events)
         self._watch = PublisherWatch(self)
         if bool(self.get_parameter('check_publishers').value):
             self.create_timer(1.0, self._check_publishers)
@@ -122,6 +140,9 @@ class AgentNode(Node):
         if allowed:
             for j in [self.agent_id, *self.neighbours]:
                 expected[names.pose_topic(j)] = allowed
+            expected[names.nearby_topic(self.agent_id)] = allowed  # who publishes poses publishes sensing
+        expected[names.proximity_topic(self.agent_id)] = {
+            names.full_node_name(names.BRIDGE_NODE, names.agent_namespace(self.agent_id))}
         return expected
 
     def _check_publishers(self) -> None:
@@ -155,7 +176,8 @@ class AgentNode(Node):
             arena = self.scenario.arena
             bounds = InputBounds.around(arena.width, arena.height, PLAUSIBLE_MARGIN * max(arena.width, arena.height))
             self.core = AgentCore(self.agent_id, self.neighbours, self.scenario.control, desired,
-                                  stamp_to_ns(msg.header.stamp), lockstep=self.mode == 'lockstep', bounds=bounds)
+                                  stamp_to_ns(msg.header.stamp), lockstep=self.mode == 'lockstep', bounds=bounds,
+                                  safety=self.safety, arena=arena)
             early, self._early = self._early, []
             for replay in early:
                 replay()
@@ -195,6 +217,30 @@ class AgentNode(Node):
             else:
                 self._stopped = False
                 self.cmd_pub.publish(command_to_msg(command))
+
+    def _on_nearby(self, msg: PoseArray) -> None:
+        if self.intruder:
+            return
+        if self.core is None:
+            self._defer(lambda: self._on_nearby(msg))
+            return
+        try:
+            self.core.on_nearby(stamp_to_ns(msg.header.stamp), msg_to_points(msg, names.body_frame(self.agent_id)),
+                                now_ns=self.get_clock().now().nanoseconds)
+        except (InputError, ValueError) as exc:
+            self.get_logger().error(f'dropped a nearby-robots message: {exc}', throttle_duration_sec=5.0)
+            return
+        if self.mode == 'lockstep':
+            self._try_lockstep()
+
+    def _on_proximity(self, msg: PoseArray) -> None:
+        if self.intruder or self.core is None:
+            return
+        try:
+            self.core.on_proximity(msg_to_points(msg, names.body_frame(self.agent_id)),
+                                   self.get_clock().now().nanoseconds)
+        except (InputError, ValueError) as exc:
+            self.get_logger().error(f'dropped a proximity message: {exc}', throttle_duration_sec=5.0)
 
     def _on_state(self, agent: int, msg: AgentState) -> None:
         if self.intruder:

@@ -22,6 +22,7 @@ from iocs_agent.law import (
     relative_measurements,
     step,
 )
+from iocs_agent.safety import Arena, SafetyKind, SafetyParams, safe_command
 
 FloatArray = NDArray[np.float64]
 
@@ -88,6 +89,7 @@ class _Tick:
     poses: dict[int, FloatArray] = field(default_factory=dict)
     lost: set[int] = field(default_factory=set)  # neighbours the camera did not see in this tick's frame
     states: dict[int, tuple[FloatArray, float]] = field(default_factory=dict)
+    nearby: FloatArray | None = None  # robots sensed near the own robot, body frame (M, 3)
 
 
 class AgentCore:
@@ -101,7 +103,14 @@ class AgentCore:
         goal_stamp_ns: stamp of tick 0 [ns].
         lockstep: lock-step run (ticks come one after another) or free-running (wall clock).
         bounds: what inputs are accepted.
+        safety: the safety stage after the law (None or kind ``none``: the law's command as it is).
+            With a stage, a command also needs the robots sensed near the own robot (``on_nearby``)
+            of the same tick (lock-step) or not older than the other inputs (free-running).
+        arena: the field whose edges the stage keeps the body inside (None: no walls).
     """
+
+    #: IR proximity points older than this [s] are not used (the bridge reads them at its command rate).
+    PROXIMITY_MAX_AGE = 0.5
 
     def __init__(
         self,
@@ -112,6 +121,8 @@ class AgentCore:
         goal_stamp_ns: int,
         lockstep: bool = True,
         bounds: InputBounds | None = None,
+        safety: SafetyParams | None = None,
+        arena: Arena | None = None,
     ) -> None:
         self.agent_id = agent_id
         self.neighbours = list(neighbours)
@@ -126,6 +137,11 @@ class AgentCore:
         self._ticks: dict[int, _Tick] = {}
         self._latest_pose: dict[int, tuple[int, FloatArray]] = {}
         self._latest_state: dict[int, tuple[int, FloatArray, float, int]] = {}  # tick, p_hat, psi, received [ns]
+        self.safety = safety if safety is not None and safety.kind is not SafetyKind.NONE else None
+        self.arena = arena
+        self._latest_nearby: tuple[int, FloatArray] | None = None  # stamp [ns], (M, 3)
+        self._latest_proximity: tuple[int, FloatArray] | None = None  # arrival [ns], (M, 3)
+        self.braked = 0  # ticks in which the safety stage found no safe command and stopped the robot
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -223,6 +239,24 @@ class AgentCore:
         self.last_tick = tick
         return None if self.state is None else self._state_out(tick, stamp_ns)
 
+    def on_nearby(self, stamp_ns: int, sensed: FloatArray, now_ns: int | None = None) -> None:
+        """The robots that the pose source senses near the own robot at ``stamp_ns``: (M, 3) of
+        ``(x [m], y [m], relative heading [rad])`` in the own body frame (see :mod:`iocs_agent.sensing`)."""
+        sensed = np.asarray(sensed, dtype=float).reshape(-1, 3)
+        self._check_finite(sensed, 'nearby robots')
+        tick = self.tick_of(stamp_ns)
+        self._check_tick(tick, stamp_ns, now_ns, 'nearby robots')
+        if self._latest_nearby is None or stamp_ns >= self._latest_nearby[0]:
+            self._latest_nearby = (stamp_ns, sensed)
+        if self.lockstep and tick > self.stepped_tick:
+            self._slot(tick).nearby = sensed
+
+    def on_proximity(self, points: FloatArray, now_ns: int) -> None:
+        """Obstacle points of the robot's own IR sensors (M, 3) in its body frame, read at ``now_ns``."""
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        self._check_finite(points, 'proximity points')
+        self._latest_proximity = (now_ns, points)
+
     def on_state(self, agent: int, tick: int, position_estimate: FloatArray, psi: float,
                  now_ns: int | None = None, stamp_ns: int | None = None) -> None:
         """A neighbour's published state of ``tick``; ``now_ns`` is when it arrived (free-running),
@@ -280,22 +314,43 @@ class AgentCore:
             return CommandOut(tick=tick, stamp_ns=slot.stamp_ns, linear=0.0, angular=0.0)
         if any(j not in slot.states for j in self.neighbours):
             return None
+        if self.safety is not None and slot.nearby is None:
+            return None
         poses = np.array([slot.poses[j] for j in self.neighbours]).reshape(-1, 3)
         estimates = np.array([slot.states[j][0] for j in self.neighbours]).reshape(-1, 2)
         psi = np.array([slot.states[j][1] for j in self.neighbours])
-        command = self._step(tick, slot.stamp_ns, slot.own_pose, poses, estimates, psi)
+        command = self._step(tick, slot.stamp_ns, slot.own_pose, poses, estimates, psi, slot.nearby, None)
         for old in [k for k in self._ticks if k <= tick]:
             del self._ticks[old]
         return command
 
     def _step(self, tick: int, stamp_ns: int, own: FloatArray, poses: FloatArray, estimates: FloatArray,
-              psi: FloatArray) -> CommandOut:
+              psi: FloatArray, nearby: FloatArray | None, now_ns: int | None) -> CommandOut:
         assert self.state is not None
         z, eta = relative_measurements(own, poses)
         mask = np.ones(len(self.neighbours), dtype=bool)
         self.state, v, omega = step(self.params, self.state, z, eta, estimates, psi, mask, self.desired_at(tick))
         self.stepped_tick = tick
+        if self.safety is not None:
+            v, omega = self._safe(own, v, omega, nearby, now_ns)
         return CommandOut(tick=tick, stamp_ns=stamp_ns, linear=float(v), angular=float(omega))
+
+    def _safe(self, own: FloatArray, v: float, omega: float, nearby: FloatArray | None,
+              now_ns: int | None) -> tuple[float, float]:
+        """The safety stage on the sensed robots (shared conditions) and fresh IR points (our own)."""
+        assert self.safety is not None
+        robots = np.zeros((0, 3)) if nearby is None else nearby
+        points = np.zeros((0, 3))
+        if self._latest_proximity is not None and now_ns is not None:
+            read, sensed = self._latest_proximity
+            if now_ns - read <= self.PROXIMITY_MAX_AGE * 1e9:
+                points = sensed
+        obstacles = np.concatenate((robots, points))
+        shared = np.arange(len(obstacles)) < len(robots)
+        v_safe, omega_safe, info = safe_command(self.safety, self.params.wheel_limits, own, v, omega, obstacles,
+                                                np.ones(len(obstacles), dtype=bool), shared, self.arena)
+        self.braked += int(info.braked)
+        return float(v_safe), float(omega_safe)
 
     # -- free-running ------------------------------------------------------------------------
 
@@ -318,10 +373,16 @@ class AgentCore:
                 missing.append(f'pose of agent {j}')
             if s is None or now_ns - s[3] > max_age_ns:
                 missing.append(f'state of agent {j}')
+        nearby = None
+        if self.safety is not None:
+            if self._latest_nearby is None or now_ns - self._latest_nearby[0] > max_age_ns:
+                missing.append('nearby robots (safety sensing)')
+            else:
+                nearby = self._latest_nearby[1]
         if missing:
             return None, 'missing or stale: ' + ', '.join(missing)
         self._ticks.clear()
         poses = np.array([self._latest_pose[j][1] for j in self.neighbours]).reshape(-1, 3)
         estimates = np.array([self._latest_state[j][1] for j in self.neighbours]).reshape(-1, 2)
         psi = np.array([self._latest_state[j][2] for j in self.neighbours])
-        return self._step(self.last_tick, stamp_ns, pose, poses, estimates, psi), ''
+        return self._step(self.last_tick, stamp_ns, pose, poses, estimates, psi, nearby, now_ns), ''

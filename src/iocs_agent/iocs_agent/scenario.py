@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from iocs_agent.formation import Formation, Phase, two_predecessor_graph
 from iocs_agent.kinematics import WheelLimits
 from iocs_agent.law import ControlParams, EstimateInit, Gains, Reference, Strategy
+from iocs_agent.safety import SafetyKind, SafetyParams, WallMode
 from iocs_agent.units import px_to_m
 from iocs_agent.yamlsafe import MAX_BYTES, YamlError, dump, load, one_line, read_regular_file, short
 
@@ -139,6 +140,8 @@ class Scenario:
 
     ``body_radius`` [m] is the robot's footprint (``robot.body_radius``, 0 for point robots): the
     simulator's collisions and the size of the camera markers (a marker covers the robot's top).
+    ``safety`` is the safety stage every agent applies after its law (``control.safety`` and the
+    ``safety:`` section; its ``body_radius`` is the robot's).
     ``raw`` is the validated mapping as written, with included files inlined.
     """
 
@@ -152,6 +155,7 @@ class Scenario:
     initial: InitialConditions
     run: RunSettings
     body_radius: float = 0.0
+    safety: SafetyParams = field(default_factory=SafetyParams)
     source: Path | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
@@ -165,14 +169,16 @@ _SCHEMA: dict[str, dict[str, bool]] = {
     '': {
         'name': True, 'description': False, 'units': True, 'metres_per_pixel': False, 'arena': True,
         'agents': True, 'graph': True, 'desired_heading': False, 'phases': True, 'gains': True,
-        'control': False, 'robot': True, 'initial': True, 'run': False,
+        'control': False, 'robot': True, 'initial': True, 'run': False, 'safety': False,
     },
+    'safety': {'margin': False, 'wall_margin': False, 'sensing_radius': False, 'gain': False,
+               'projection_distance': False, 'walls': False, 'right_hand_bias': False, 'obstacle_radius': False},
     'arena': {'width': True, 'height': True, 'enforce_bounds': False},
     'gains': {'k_theta': True, 'k_p_hat': True, 'k_p': True, 'k_v': True, 'k_omega': True},
     'control': {
         'dt': False, 'update_step': False, 'iocs': False, 'strategy': False, 'reference': False,
         'dead_zone': False, 'nid_offset': False, 'nid_max_speed': False, 'estimate_init': False,
-        'saturate_commands': False,
+        'saturate_commands': False, 'safety': False,
     },
     'robot': {'name': False, 'axle_length': True, 'max_wheel_speed': True, 'wheel_diameter': False,
               'steps_per_revolution': False, 'max_steps_per_second': False, 'body_radius': False},
@@ -531,6 +537,7 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
     body_radius = rd.number(robot_raw.get('body_radius', 0.0), 'robot.body_radius', non_negative=True)
     if run.sim_collisions and body_radius <= 0:
         raise rd.fail('run.sim_collisions', 'needs robot.body_radius > 0')
+    safety = _read_safety(rd, ctl, top, inlined, includes, body_radius, length)
     scenario = Scenario(
         name=name,
         description=rd.text(top.get('description', ''), 'description'),
@@ -542,11 +549,36 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
         initial=initial,
         run=run,
         body_radius=body_radius,
+        safety=safety,
         source=Path(source) if source != '<scenario>' else None,
         raw=copy.deepcopy(inlined),
     )
     _refuse_implausible(rd, scenario, shown)
     return scenario
+
+
+def _read_safety(rd: _Reader, ctl: Mapping[str, Any], top: Mapping[str, Any], inlined: dict[str, Any],
+                 includes: _Includes, body_radius: float, length: Any) -> SafetyParams:
+    """``control.safety`` (none | barrier) and the ``safety:`` section (lengths in the file's units)."""
+    kind = rd.choice(ctl.get('safety', 'none'), 'control.safety', [k.value for k in SafetyKind])
+    if 'safety' in top:
+        inlined['safety'] = _include(top['safety'], includes, rd, 'safety')
+    raw = rd.section(inlined.get('safety', {}), 'safety', 'safety')
+    values: dict[str, Any] = {'kind': kind, 'body_radius': body_radius}
+    for key in ('margin', 'wall_margin', 'sensing_radius', 'projection_distance', 'obstacle_radius'):
+        if key in raw:
+            values[key] = length(raw[key], f'safety.{key}', positive=key in ('sensing_radius', 'projection_distance'),
+                                 non_negative=True)
+    if 'gain' in raw:
+        values['gain'] = rd.number(raw['gain'], 'safety.gain', positive=True)
+    if 'right_hand_bias' in raw:
+        values['right_hand_bias'] = rd.number(raw['right_hand_bias'], 'safety.right_hand_bias', non_negative=True)
+    if 'walls' in raw:
+        values['walls'] = rd.choice(raw['walls'], 'safety.walls', [w.value for w in WallMode])
+    try:
+        return SafetyParams(**values)
+    except ValueError as exc:
+        raise rd.fail('safety', str(exc)) from None
 
 
 def _refuse_implausible(rd: _Reader, sc: Scenario, shown: Any) -> None:

@@ -28,6 +28,7 @@ from typing import Any
 
 from iocs_agent import names
 from iocs_agent.names import full_node_name
+from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import SHIPPED_CONFIG, Scenario
 
 # LOCALHOST discovery of the Fast DDS in the wheels matches at most this many participants.
@@ -232,7 +233,8 @@ class _Builder:
 
 
 def _pose_topics(n: int) -> tuple[str, ...]:
-    return tuple(names.pose_topic(i) for i in range(n))
+    """What the agents' pose source publishes: poses and (with the safety stage) the nearby robots."""
+    return (*(names.pose_topic(i) for i in range(n)), *(names.nearby_topic(i) for i in range(n)))
 
 
 def _build_sim(b: _Builder) -> None:
@@ -274,8 +276,9 @@ def _add_bridges(b: _Builder, devices: Mapping[int, str], parameters: Mapping[st
         b.add(ProcessSpec(f'bridge_{i}', 'epuck_bridge.node', names.BRIDGE_NODE, names.agent_namespace(i),
                           parameters={'device': device, **parameters},
                           start_after=(Path(device),) if wait_for_devices else (), role='bridge', device=device),
-              publishes=(names.odom_topic(i),))
+              publishes=(names.odom_topic(i), names.proximity_topic(i)))
         b.record[names.odom_topic(i)] = 'nav_msgs/msg/Odometry'
+        b.record[names.proximity_topic(i)] = 'geometry_msgs/msg/PoseArray'
 
 
 def _build_emulated(b: _Builder, camera: bool = False) -> None:
@@ -355,6 +358,8 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         b.record[names.pose_topic(i)] = 'geometry_msgs/msg/PoseStamped'
         b.record[names.state_topic(i)] = 'iocs_msgs/msg/AgentState'
         b.record[names.cmd_topic(i)] = 'geometry_msgs/msg/Twist'
+        if scenario.safety.kind is not SafetyKind.NONE:
+            b.record[names.nearby_topic(i)] = 'geometry_msgs/msg/PoseArray'
     rig = b.rig(backend.name)
     if not options.record:
         rig = Rig(rig.backend, rig.processes, {}, rig.publishers, rig.truth_topics, rig.camera)

@@ -1,6 +1,7 @@
 """The simulator node: unicycle robots and an ideal top-view camera, standing in for the hardware.
 
-Publishes every agent's ``/agent_<i>/pose`` (world frame, as the camera would); subscribes to every
+Publishes every agent's ``/agent_<i>/pose`` (world frame, as the camera would) and, with the
+scenario's safety stage, its ``/agent_<i>/nearby`` (:mod:`iocs_agent.nearby`); subscribes to every
 ``/agent_<i>/cmd_vel``. Starts when the referee's ``/formation_goal`` arrives (its stamp is tick 0)
 and once every agent's command publisher has matched. Robots move in :class:`iocs_sim.world.World`
 (the same step as the batch simulator's).
@@ -38,6 +39,7 @@ from rosgraph_msgs.msg import Clock
 from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_formation, ns_to_stamp, pose_to_msg, stamp_to_ns
 from iocs_agent.graph import PublisherWatch
+from iocs_agent.nearby import NearbyPublishers
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
@@ -94,6 +96,8 @@ class SimNode(Node):
             for i in range(self.n)
         ]
         self.clock_pub = self.create_publisher(Clock, names.CLOCK_TOPIC, qos.CLOCK_QOS, event_callbacks=pub_events)
+        # Behind a camera the vision node senses; here only when these poses are the agents' inputs.
+        self.nearby = NearbyPublishers(self, sc, enabled=not str(self.get_parameter('pose_prefix').value))
         self.cmd_subs = [
             self.create_subscription(Twist, names.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
                                      qos.command_qos(self.mode), event_callbacks=qos.no_sub_events())
@@ -208,6 +212,7 @@ class SimNode(Node):
             stamp_ns = self.t0_ns + self.tick * self.dt_ns
         if self.mode == 'lockstep':
             self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp_ns)))
+        self.nearby.publish(self.poses, stamp_ns)
         for pub, pose in zip(self.pose_pubs, self.poses, strict=True):
             pub.publish(pose_to_msg(pose, stamp_ns))
 

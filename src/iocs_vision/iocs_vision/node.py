@@ -50,6 +50,7 @@ from sensor_msgs.msg import Image
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import lost_pose_msg, msg_to_pose, ns_to_stamp, pose_to_msg, stamp_to_ns
+from iocs_agent.nearby import NearbyPublishers
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_vision.calibration import FloorCalibration, load_calibration
@@ -171,6 +172,7 @@ class VisionNode(Node):
             raise ValueError(f"detector must be orb or aruco, got {kind!r}")
         self.pose_pubs = [self.create_publisher(PoseStamped, names.pose_topic(i), qos.publisher_qos(sc.run.mode))
                           for i in range(self.n)]
+        self.nearby = NearbyPublishers(self, sc)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.VISION_DIAGNOSTICS, 10)
         self.debug_pub = (self.create_publisher(Image, DEBUG_IMAGE_TOPIC, image_qos('reliable'))
                           if self.get_parameter('debug_image').value else None)
@@ -202,10 +204,14 @@ class VisionNode(Node):
             return {}
         hits = self.detector.detect(frame, self.predictions)
         self.predictions = {i: (h.u, h.v) for i, h in hits.items()}
-        poses = {}
-        for agent, hit in hits.items():
-            pose = self.calibration.pose_to_world(hit.u, hit.v, hit.heading)
-            poses[agent] = pose
+        poses = {agent: self.calibration.pose_to_world(hit.u, hit.v, hit.heading) for agent, hit in hits.items()}
+        if self.nearby.enabled:  # the robots seen in this frame, before their poses
+            table = np.zeros((self.n, 3))
+            seen = np.zeros(self.n, dtype=bool)
+            for agent, pose in poses.items():
+                table[agent], seen[agent] = pose, True
+            self.nearby.publish(table, stamp_ns, seen)
+        for agent, pose in poses.items():
             self.pose_pubs[agent].publish(pose_to_msg(pose, stamp_ns))
             self.found_count[agent] += 1
         if self.lockstep:
