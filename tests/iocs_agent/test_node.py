@@ -5,11 +5,13 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from conftest import SCENARIOS
 from rclpy.executors import SingleThreadedExecutor
 
 from iocs_agent.formation import in_box
 from iocs_agent.node import AgentNode
-from iocs_agent.scenario import ScenarioError
+from iocs_agent.scenario import ScenarioError, load_scenario
+from iocs_agent.yamlsafe import dump
 from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
 
@@ -62,3 +64,16 @@ def test_sim_and_four_agents_in_one_process_converge(scenario_path, context):
     assert converged_at is not None and converged_at <= 300
     assert all(a.core.stepped_tick >= converged_at - 1 for a in agents)
     assert np.all(np.isfinite(sim.poses))
+
+
+def test_with_the_safety_stage_an_agent_also_hears_its_own_sensing_only(tmp_path, context):
+    sc = load_scenario(SCENARIOS / 'epuck_static.yaml', ['control.safety=barrier'])
+    path = tmp_path / 'scenario.yaml'
+    path.write_text(dump(dict(sc.raw)))
+    node = AgentNode(3, str(path), context=context)
+    try:
+        topics = sorted(name for name, _ in node.get_subscriber_names_and_types_by_node('iocs_agent', '/agent_3'))
+        assert topics == ['/agent_1/pose', '/agent_1/state', '/agent_2/pose', '/agent_2/state', '/agent_3/nearby',
+                          '/agent_3/pose', '/agent_3/proximity', '/formation_goal']
+    finally:
+        node.destroy_node()

@@ -5,6 +5,8 @@ import pytest
 
 from iocs_agent.law import ControlParams
 from iocs_agent.runtime import AgentCore, InputBounds, InputError
+from iocs_agent.safety import SafetyParams
+from iocs_agent.scenario import Arena
 
 DT_NS = 20_000_000
 PARAMS = ControlParams()
@@ -176,3 +178,85 @@ def test_lockstep_lost_robots_stop_for_the_tick_and_the_run_goes_on():
     c.on_pose(0, 3 * DT_NS, np.array([0.0, 0.2, 0.0]))
     assert c.lockstep_command().linear == 0.0
     assert feed_tick(c, 4).tick == 4 and c.lockstep_command().tick == 4
+
+
+# -- the safety stage ---------------------------------------------------------------------------
+
+BARRIER = SafetyParams(kind='barrier')
+FIELD = Arena(1.6, 1.2)
+START = np.array([0.3, 0.6, 0.0])  # the leader, facing its goal straight ahead
+
+
+def leader(safety=BARRIER, lockstep=True):
+    return AgentCore(0, [], PARAMS, [(0, np.array([0.8, 0.6]))], 0, lockstep=lockstep, bounds=ARENA,
+                     safety=safety, arena=FIELD)
+
+
+def drive(c, ticks, sensed):
+    """Lock-step ticks 0..ticks-1 at START with the same sensing; the last command."""
+    for k in range(ticks):
+        c.on_pose(0, k * DT_NS, START)
+        c.on_nearby(k * DT_NS, sensed)
+        command = c.lockstep_command()
+    return command
+
+
+def test_with_the_safety_stage_lockstep_waits_for_the_sensing_of_the_tick():
+    c = leader()
+    c.on_pose(0, 0, START)
+    assert c.lockstep_command() is None  # every input but the nearby robots
+    c.on_nearby(DT_NS, np.zeros((0, 3)))  # the next tick's sensing does not count
+    assert c.lockstep_command() is None
+    c.on_nearby(0, np.zeros((0, 3)))
+    assert c.lockstep_command().tick == 0
+
+
+def test_the_stage_changes_the_command_only_for_a_robot_in_the_way():
+    plain = AgentCore(0, [], PARAMS, [(0, np.array([0.8, 0.6]))], 0, bounds=ARENA)
+    for k in range(4):
+        plain.on_pose(0, k * DT_NS, START)
+        free = plain.lockstep_command()
+    far = drive(leader(), 4, np.array([[-0.25, 0.1, 0.0]]))  # behind on the left
+    near = drive(leader(), 4, np.array([[0.1, 0.0, math.pi]]))  # 0.1 m ahead, facing us
+    assert free.linear > 0.3  # the law drives forward here
+    assert (far.linear, far.angular) == (free.linear, free.angular)
+    assert near.linear < 0.5 * free.linear
+    assert not math.isclose(near.angular, 0.0)  # and passes it on the right
+
+
+def test_bad_sensing_is_refused():
+    c = leader()
+    for bad in ([[math.nan, 0.0, 0.0]], [[0.1, math.inf, 0.0]]):
+        with pytest.raises(InputError, match='not finite'):
+            c.on_nearby(0, np.array(bad))
+    with pytest.raises(InputError, match='ahead'):
+        c.on_nearby(50 * DT_NS, np.zeros((0, 3)))  # lock-step: far ahead of the agent
+    with pytest.raises(InputError, match='not finite'):
+        c.on_proximity(np.array([[math.nan, 0.0, 0.0]]), 0)
+
+
+def test_free_running_stale_sensing_stops_the_robot():
+    c = leader(lockstep=False)
+    c.on_nearby(10 * DT_NS, np.zeros((0, 3)), now_ns=10 * DT_NS)
+    c.on_pose(0, 10 * DT_NS, START, now_ns=10 * DT_NS)
+    assert c.free_running_command(10 * DT_NS, 250_000_000)[1] == ''
+    c.on_pose(0, 30 * DT_NS, START, now_ns=30 * DT_NS)  # 0.4 s on: a fresh pose, the sensing of tick 10
+    command, problem = c.free_running_command(30 * DT_NS, 250_000_000)
+    assert command is None and 'nearby robots' in problem
+
+
+def test_fresh_ir_points_are_avoided_and_old_ones_forgotten():
+    speeds = []
+    for read_at in (None, 0, -int(1e9)):  # no IR point, one read now, one read 1 s ago
+        c = leader(lockstep=False)
+        for k in range(4):
+            now = k * DT_NS
+            c.on_nearby(now, np.zeros((0, 3)), now_ns=now)
+            if read_at is not None:
+                c.on_proximity(np.array([[0.05, 0.0, 0.0]]), now + read_at)  # touching the front
+            c.on_pose(0, now, START, now_ns=now)
+            command, problem = c.free_running_command(now, 250_000_000)
+            assert problem == ''
+        speeds.append(command.linear)
+    no_points, fresh, old = speeds
+    assert no_points > 0.3 and fresh <= 1e-9 and old == no_points

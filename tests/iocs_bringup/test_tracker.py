@@ -73,3 +73,23 @@ def test_a_tick_that_never_completes_is_skipped_after_the_window():
         for i in range(4):
             t.on_pose(i, tick, near[i] + 0.1)
     assert t.last is not None and t.last.tick == 27
+
+
+def test_robots_held_still_short_of_the_formation_are_a_deadlock_and_motion_ends_it():
+    t = tracker(max_ticks=10_000)
+    window_ticks = int(round(t.liveness.window / t.control.dt))
+    for tick in range(window_ticks + 5):  # parked 0.1 m off, for longer than the window
+        feed(t, tick, 0.1)
+    assert t.deadlocked and t.stalls == [t.stalled_since] and window_ticks <= t.stalled_since <= window_ticks + 2
+    start = window_ticks + 5
+    for k in range(20):  # moving on towards the goal
+        feed(t, start + k, 0.1 - 0.004 * k)
+    assert not t.deadlocked and t.stalled_since is None and len(t.stalls) == 1
+
+
+def test_a_formation_that_keeps_moving_is_never_stalled():
+    t = tracker(max_ticks=10_000)
+    for tick in range(600):  # slowly circling 0.1 m off: moving, no progress
+        angle = tick * 0.01
+        feed(t, tick, 0.1 * np.array([np.cos(angle), np.sin(angle)]))
+    assert t.stalls == [] and not t.deadlocked

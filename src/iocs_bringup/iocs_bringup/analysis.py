@@ -166,6 +166,8 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
         'turning_rad': turning.tolist(),
         'mean_abs_omega_rad_s': mean_rate.tolist(),
         'max_excursion_m': tracker.max_excursion,
+        'stalls': list(tracker.stalls),  # ticks at which the robots were found stalled (iocs_sim.liveness)
+        'deadlocked': tracker.deadlocked,  # still stalled at the last tick, not converged
         'latency': latency,
         'topics': topic_statistics(run),
         'vision': vision_accuracy(run),
@@ -196,6 +198,8 @@ def summary_markdown(a: Analysis) -> str:
         lines.append('- first in the box: ' + '; '.join(reached))
     lines += [
         f'- largest excursion outside the arena: {s["max_excursion_m"]:.3f} m',
+        '- stalls (no progress, no motion): ' + (', '.join(f'tick {k}' for k in s['stalls']) or 'none')
+        + ('; **deadlocked** at the end' if s['deadlocked'] else ''),
         '',
         '| agent | position error [m] | heading error [rad] | turning until convergence [rad] '
         '| mean abs omega [rad/s] |',

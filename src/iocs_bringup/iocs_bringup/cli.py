@@ -81,6 +81,9 @@ def format_summary(result: RunResult) -> str:
         f'last tick     {result.ticks} of the run, after {result.wall_time:.1f} s wall',
         f'max excursion {result.max_excursion_m:.3f} m outside the arena',
     ]
+    if result.stalls:
+        lines.append('stalled at    ' + ', '.join(f'tick {k}' for k in result.stalls)
+                     + (' (deadlocked at the end: no progress, no motion)' if result.deadlocked else ' (moved on)'))
     snap = result.at_convergence or result.final
     if snap:
         label = 'at convergence' if result.at_convergence else 'at the last tick'

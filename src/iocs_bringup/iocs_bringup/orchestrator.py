@@ -70,8 +70,11 @@ class RunError(RuntimeError):
 class RunResult:
     """What a run gives back, also written as ``summary.json`` in the run directory.
 
-    ``reason``: ``converged``, ``max_ticks``, ``wall_timeout``, ``interrupted``, ``stalled: ...`` (nothing
-    moved any more: not converged) or ``error: ...`` (a process failed, or an intruder published).
+    ``reason``: ``converged``, ``max_ticks``, ``wall_timeout``, ``interrupted``, ``deadlock`` (the robots
+    stopped short of the formation: no progress and no motion for ``LivenessParams.window``, e.g. two
+    robots that the safety stage holds facing each other), ``stalled: ...`` (no more poses or ticks
+    arrive) or ``error: ...`` (a process failed, or an intruder published). ``stalls``: every tick at
+    which the robots were found stalled (from tick 0); ``deadlocked``: still stalled at the end.
     ``converged_tick`` counts from the start of the last goal phase; the snapshots' ``tick`` from tick 0.
     """
 
@@ -95,6 +98,8 @@ class RunResult:
     cpu_seconds: dict[str, float] = field(default_factory=dict)  # user + system CPU of each child
     startup_cpu_seconds: dict[str, float] = field(default_factory=dict)  # the same, until tick 0 was started
     events: list[str] = field(default_factory=list)  # what happened on the way (dead-man stops, warnings)
+    stalls: list[int] = field(default_factory=list)
+    deadlocked: bool = False
 
     @property
     def exit_code(self) -> int:
@@ -337,7 +342,8 @@ class _Execution:
             backend=self.rig.backend, phase_ticks=dict(t.phase_ticks), max_excursion_m=t.max_excursion,
             at_convergence=t.converged.as_dict() if t.converged else None,
             final=t.last.as_dict() if t.last else None, metres_per_pixel=sc.metres_per_pixel,
-            run_time=run_time, cpu_seconds=cpu, startup_cpu_seconds=dict(self.startup_cpu), events=list(self.events))
+            run_time=run_time, cpu_seconds=cpu, startup_cpu_seconds=dict(self.startup_cpu), events=list(self.events),
+            stalls=list(t.stalls), deadlocked=t.deadlocked)
 
     def _start_children(self, timeout: float) -> None:
         py = sys.executable
@@ -439,6 +445,11 @@ class _Execution:
                 return 'converged' if stop_on_convergence and tracker.converged_tick is not None else 'max_ticks'
             if self._past_the_end(monitor):
                 return 'max_ticks'
+            if stop_on_convergence and tracker.deadlocked:
+                window = tracker.liveness.window if tracker.liveness else 0.0
+                self.show(f'{sc.name}: deadlock at tick {tracker.stalled_since}: no progress and no motion for '
+                          f'{window:.0f} s')
+                return 'deadlock'
             self._check_children()
             now = time.monotonic()
             tick = tracker.last.tick if tracker.last else -1

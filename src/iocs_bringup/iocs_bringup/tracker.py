@@ -3,7 +3,8 @@
 :class:`ConvergenceTracker` is fed with poses by tick, by the orchestrator's monitor during a run and
 by ``iocs analyze`` from a bag, so both report the same tick. Convergence is the first tick, counted
 from the start of the last goal phase, at which every agent's controlled point is within the
-per-axis box of its desired position (docs/method.md).
+per-axis box of its desired position (docs/method.md). The same ticks feed the deadlock detector of
+:mod:`iocs_sim.liveness` (no progress and no motion for a window, not converged).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from iocs_agent.formation import Formation, in_box, position_errors
 from iocs_agent.geometry import wrap_angle
 from iocs_agent.law import ControlParams, controlled_point
 from iocs_agent.scenario import Arena
+from iocs_sim import liveness
+from iocs_sim.world import outside_distance
 
 FloatArray = NDArray[np.float64]
 
@@ -57,6 +60,11 @@ class ConvergenceTracker:
     phase_ticks: dict[int, int] = field(default_factory=dict)  # phase index -> first in-box tick (relative)
     max_excursion: float = 0.0  # m outside the arena, largest seen
     complete_ticks: int = 0
+    liveness: liveness.LivenessParams | None = field(default_factory=liveness.LivenessParams)
+    stalled_since: int | None = None  # tick at which the current stall was detected (None: moving)
+    stalls: list[int] = field(default_factory=list)  # every tick a stall was detected, in order
+    _watch: liveness.LivenessState | None = None
+    _watch_phase: int = -1
     _pending: dict[int, dict[int, FloatArray]] = field(default_factory=dict)
     _next_tick: int = 0
     _newest_complete: int = -1
@@ -99,6 +107,26 @@ class ConvergenceTracker:
             self._next_tick += 1
         return snap
 
+    @property
+    def deadlocked(self) -> bool:
+        """Stalled now (see :mod:`iocs_sim.liveness`) and not converged."""
+        return self.stalled_since is not None and self.converged_tick is None
+
+    def _watch_liveness(self, tick: int, phase: int, points: FloatArray, errors: FloatArray) -> None:
+        if self.liveness is None:
+            return
+        now = tick * self.control.dt
+        if self._watch is None or phase != self._watch_phase:
+            self._watch, self._watch_phase = liveness.start(points, errors, now), phase
+            return
+        self._watch, stalled = liveness.update(self.liveness, self._watch, points, errors, now)
+        if bool(stalled) and self.converged_tick is None:
+            if self.stalled_since is None:
+                self.stalled_since = tick
+                self.stalls.append(tick)
+        else:
+            self.stalled_since = None
+
     def _evaluate(self, tick: int, poses: FloatArray) -> Snapshot:
         desired = self.formation.desired_at(tick)
         points = controlled_point(self.control, poses)
@@ -112,11 +140,10 @@ class ConvergenceTracker:
         if self.last is None or tick > self.last.tick:
             self.last = snap
         if self.arena is not None:
-            outside_x = np.maximum(np.maximum(-poses[:, 0], poses[:, 0] - self.arena.width), 0.0)
-            outside_y = np.maximum(np.maximum(-poses[:, 1], poses[:, 1] - self.arena.height), 0.0)
-            self.max_excursion = max(self.max_excursion, float(np.max(np.hypot(outside_x, outside_y))))
+            self.max_excursion = max(self.max_excursion, float(np.max(outside_distance(poses[:, :2], self.arena))))
         phase = self.formation.phase_at(tick)
         start = self.formation.phases[phase].start_tick
+        self._watch_liveness(tick, phase, points, snap.position_error)
         if tick > start and phase not in self.phase_ticks and bool(in_box(points, desired, self.box)):
             self.phase_ticks[phase] = tick - start
             if phase == len(self.formation.phases) - 1:
