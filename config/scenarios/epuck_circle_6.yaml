@@ -19,11 +19,12 @@ control:
   update_step: 1.0
   iocs: true
   strategy: ncs
-  reference: clipped
+  reference: turn_in_place       # not the paper's eq. 21: turns on the spot for a target behind (docs/safety.md)
   dead_zone: 1.0e-6
   nid_offset: 10.0
   estimate_init: own_position
   saturate_commands: true       # the agents command what the wheels can do
+  safety: barrier               # bodies apart and inside the arena (docs/safety.md)
 initial:
   seed: 1
   x_range: [20, 620]
@@ -36,3 +37,4 @@ run:
   wall_timeout: 300.0
   command_timeout: 0.25
   sim_saturation: true
+  sim_collisions: true          # 37 mm bodies push each other apart in the simulator

@@ -1,7 +1,7 @@
-# Scenario A on e-pucks (emulated or real): wheel saturation, the clipped eq. 21 so that robots
-# stay near the table, free-running at 50 Hz. Run: iocs run epuck_static --hardware emulated
+# Scenario A on e-pucks (emulated or real): wheel saturation, the safety stage (bodies apart and
+# inside the arena) and the turn-in-place reference generator, free-running at 50 Hz. Run: iocs run epuck_static --hardware emulated
 name: epuck_static
-description: Paper scenario A with e-puck wheel limits and the clipped reference generator.
+description: Paper scenario A on e-pucks - wheel limits, the safety stage, turn-in-place reference.
 agents: 4
 phases:
   - start_tick: 0
@@ -18,11 +18,12 @@ control:
   update_step: 1.0
   iocs: true
   strategy: ncs
-  reference: clipped
+  reference: turn_in_place       # not the paper's eq. 21: turns on the spot for a target behind (docs/safety.md)
   dead_zone: 1.0e-6
   nid_offset: 10.0
   estimate_init: own_position
   saturate_commands: true       # the agents command what the wheels can do
+  safety: barrier               # bodies apart and inside the arena (docs/safety.md)
 initial:
   seed: 1
   x_range: [20, 620]
@@ -35,3 +36,4 @@ run:
   wall_timeout: 300.0
   command_timeout: 0.25
   sim_saturation: true
+  sim_collisions: true          # 37 mm bodies push each other apart in the simulator
