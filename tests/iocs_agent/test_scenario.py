@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from iocs_agent import yamlsafe
+from iocs_agent.formation import named_graph, placement_order
 from iocs_agent.law import Strategy
 from iocs_agent.scenario import (
     ScenarioError,
@@ -401,3 +402,15 @@ def test_point_robots_may_be_close_but_not_on_one_point(scenario_path):
 def test_the_arena_border_is_inside(scenario_path):
     corner = 'phases=[{start_tick: 0, desired: [[0, 0], [640, 480], [0, 480], [640, 0]]}]'
     assert load_scenario(scenario_path, [corner, 'initial.x_range=[0, 640]']).initial.x_range == pytest.approx((0, 1.6))
+
+
+@pytest.mark.parametrize('graph', ['two_predecessor', 'star', 'binary_tree', 'layered_tree', 'nearest_predecessors'])
+def test_a_graph_can_be_named_and_is_generated_from_the_first_phase(graph):
+    sc = load_scenario(REPO_CONFIG / 'scenarios' / 'circle_6.yaml', [f'graph={graph}'])
+    assert sc.formation.edges == named_graph(graph, sc.formation.phases[0].desired)
+    assert placement_order(6, sc.formation.edges)[0] == 0
+
+
+def test_an_unknown_graph_name_lists_the_known_ones():
+    with pytest.raises(ScenarioError, match="graph: unknown graph 'lattice': one of two_predecessor, star"):
+        load_scenario(REPO_CONFIG / 'scenarios' / 'circle_6.yaml', ['graph=lattice'])

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from iocs_agent.formation import Formation, Phase, two_predecessor_graph
+from iocs_agent.formation import GRAPHS, Formation, Phase, named_graph
 from iocs_agent.kinematics import WheelLimits
 from iocs_agent.law import ControlParams, EstimateInit, Gains, Reference, Strategy
 from iocs_agent.safety import SafetyKind, SafetyParams, WallMode
@@ -423,8 +423,13 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
             raise rd.fail(f'arena.{side}', f'{shown(getattr(arena, side))} is larger than {MAX_ARENA_SIDE:g} m')
 
     inlined = dict(top)  # the mapping with included files in place, kept as Scenario.raw
-    if top['graph'] == 'two_predecessor':
-        edges = two_predecessor_graph(n)
+    named = top['graph'] if isinstance(top['graph'], str) and top['graph'] in GRAPHS else None
+    edges: tuple[tuple[int, int], ...] = ()
+    if named is not None:
+        pass  # generated from the first phase's desired positions, below
+    elif isinstance(top['graph'], str) and not top['graph'].endswith(('.yaml', '.yml')):
+        raise rd.fail('graph', f'unknown graph {short(top["graph"])}: one of {", ".join(GRAPHS)}, {{edges: [...]}} '
+                               'or an included .yaml file')
     else:
         inlined['graph'] = _include(top['graph'], includes, rd, 'graph')
         graph = rd.section(inlined['graph'], 'graph', 'graph')
@@ -443,6 +448,11 @@ def parse_scenario(raw: Any, source: str = '<scenario>', base: Path | None = Non
         desired = rd.matrix(ph['desired'], f'{where}.desired', n, 2)
         start = rd.integer(ph['start_tick'], f'{where}.start_tick', maximum=MAX_RUN_TICKS)
         phases.append(Phase(start, metres(desired, f'{where}.desired')))
+    if named is not None:
+        try:
+            edges = tuple(named_graph(named, phases[0].desired))
+        except ValueError as exc:
+            raise rd.fail('graph', str(exc)) from None
 
     try:
         formation = Formation(
