@@ -10,8 +10,9 @@ The executor is ``IOCS_EXECUTOR`` from the environment (default :data:`DEFAULT_E
 ``multi``    rclpy's ``MultiThreadedExecutor`` (2 threads)
 ``waitset``  :class:`WaitSetExecutor`, a lean loop of ours over one rcl wait set
 
-Measured on this 2-core machine (docs/scaling.md, bench/scale.py): the events executor costs the
-least CPU per message and per node. The faults it showed here before (it ignored SIGINT and SIGTERM,
+Measured on this 2-core machine (bench/scale.py): the events executor costs the least CPU per
+message and per node, but it is not the default: the bridge crashed in it (``SystemError: null
+argument to internal routine`` from ``spin_once``, with its I/O thread publishing). The faults it showed here before (it ignored SIGINT and SIGTERM,
 and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
 timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
 
@@ -44,7 +45,9 @@ NODE_DEFAULTS: dict[str, object] = {'start_parameter_services': False}
 
 EXECUTOR_ENV = 'IOCS_EXECUTOR'
 EXECUTORS = ('events', 'single', 'multi', 'waitset')
-DEFAULT_EXECUTOR = 'events'
+# The events executor costs less CPU per message, but crashed here in the bridge (SystemError: null
+# argument to internal routine, in spin_once, with the bridge's I/O thread publishing): opt-in only.
+DEFAULT_EXECUTOR = 'single'
 # s per spin_once of the events executor: its spin() without a timeout busy-loops and never returns
 # to Python, so signals were never handled; a timeout bounds how late a signal is seen.
 SPIN_PERIOD = 0.2
