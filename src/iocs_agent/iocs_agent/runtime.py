@@ -8,11 +8,15 @@ goal_stamp) / dt)``, identical in lock-step (sim time) and free-running (wall ti
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from iocs_agent.geometry import wrap_angle
+from iocs_agent.kinematics import integrate_unicycle
 from iocs_agent.law import (
     ControllerState,
     ControlParams,
@@ -54,6 +58,40 @@ class InputBounds:
     def around(cls, width: float, height: float, margin: float, **kw: float) -> InputBounds:
         """Bounds of an arena ``[0, width] x [0, height]`` [m] grown by ``margin`` [m] on every side."""
         return cls(region=(-margin, -margin, width + margin, height + margin), **kw)
+
+
+HISTORY = 64  # free-running: poses and states kept per neighbour (about 1.3 s at 50 Hz), for consistent pairs
+
+
+@dataclass(frozen=True)
+class NeighbourPolicy:
+    """What a free-running agent does with late or missing neighbour data (measurements: docs/network.md).
+
+    Attributes:
+        pairing: ``consistent``: a neighbour's state is used with that neighbour's pose of the same stamp
+            (the newest stamp of which both arrived), as in a lock-step tick, so that its psi and
+            heading (and its estimate and position) belong together however late they are;
+            ``latest``: the newest pose and the newest state, whatever their ticks.
+        max_age: a neighbour's data older than this [s] (by stamp; ``latest``: by arrival for states)
+            stops the robot until fresh data comes; None: the caller's ``max_age_ns``.
+        predict_own: compensate the delay of the agent's own loop (pose source -> agent -> robot): the
+            own pose of stamp s, received at t, is carried forward by the commands this agent already
+            sent, over the simulator ticks in (s, t + (t - s)) (the command path taken as long as the
+            pose path), so the law steers the pose the robot will have when the new command lands.
+            Nothing changes when the pose arrives within a tick (agents on the pose source's machine).
+        max_prediction: the prediction spans at most this much [s].
+    """
+
+    pairing: str = 'consistent'
+    max_age: float | None = None
+    predict_own: bool = True
+    max_prediction: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.pairing not in ('consistent', 'fresh', 'latest'):
+            raise ValueError(f"pairing must be 'consistent', 'fresh' or 'latest', got {self.pairing!r}")
+        if self.max_age is not None and not self.max_age > 0:
+            raise ValueError(f'max_age must be positive, got {self.max_age!r}')
 
 
 @dataclass(frozen=True)
@@ -99,6 +137,7 @@ class AgentCore:
         goal_stamp_ns: stamp of tick 0 [ns].
         lockstep: lock-step run (ticks come one after another) or free-running (wall clock).
         bounds: what inputs are accepted.
+        policy: free-running: what to do with late or missing neighbour data.
     """
 
     def __init__(
@@ -110,6 +149,7 @@ class AgentCore:
         goal_stamp_ns: int,
         lockstep: bool = True,
         bounds: InputBounds | None = None,
+        policy: NeighbourPolicy | None = None,
     ) -> None:
         self.agent_id = agent_id
         self.neighbours = list(neighbours)
@@ -124,6 +164,11 @@ class AgentCore:
         self._ticks: dict[int, _Tick] = {}
         self._latest_pose: dict[int, tuple[int, FloatArray]] = {}
         self._latest_state: dict[int, tuple[int, FloatArray, float, int]] = {}  # tick, p_hat, psi, received [ns]
+        self.policy = policy or NeighbourPolicy()
+        self._pose_history: dict[int, dict[int, FloatArray]] = {j: {} for j in self.neighbours}  # stamp -> pose
+        self._state_history: dict[int, dict[int, tuple[FloatArray, float]]] = {j: {} for j in self.neighbours}
+        self._sent: list[tuple[int, float, float]] = []  # free-running: (sent [ns], v, omega) of own commands
+        self._own_used: FloatArray | None = None  # the own pose the last observe used (predicted or not)
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -186,6 +231,8 @@ class AgentCore:
         self._check_tick(tick, stamp_ns, now_ns, f'pose of agent {agent}')
         if agent != self.agent_id:
             self._latest_pose[agent] = (stamp_ns, pose)
+            if not self.lockstep:
+                _keep(self._pose_history[agent], stamp_ns, pose)
             if tick > self.stepped_tick:
                 self._slot(tick).poses[agent] = pose
             return None
@@ -196,7 +243,40 @@ class AgentCore:
         self._latest_pose[agent] = (stamp_ns, pose)
         slot = self._slot(tick)
         slot.own_pose, slot.stamp_ns = pose, stamp_ns
-        return self._observe(tick, stamp_ns, pose)
+        if self.lockstep or not self.policy.predict_own or now_ns is None or self.state is None:
+            return self._observe(tick, stamp_ns, pose)
+        predicted = self.predict_own_pose(stamp_ns, pose, now_ns)
+        out = self._observe(tick, stamp_ns, predicted)
+        if not self.params.iocs:
+            return out
+        # Neighbours pair this state with the pose of its stamp: psi as of that pose.
+        return dataclasses.replace(out, psi=float(wrap_angle(out.psi - (predicted[2] - pose[2]))))
+
+    def predict_own_pose(self, stamp_ns: int, pose: FloatArray, now_ns: int) -> FloatArray:
+        """The own pose when a command sent at ``now_ns`` reaches the robot (see ``NeighbourPolicy.predict_own``)."""
+        dt_ns = int(round(self.params.dt * 1e9))
+        latency = min(max(now_ns - stamp_ns, 0), int(self.policy.max_prediction * 1e9) // 2)
+        arrival = now_ns + latency
+        out = np.asarray(pose, dtype=float)
+        step_ns = stamp_ns + dt_ns
+        while step_ns < arrival:
+            v, omega = self._command_at(step_ns - latency)
+            out = integrate_unicycle(out, v, omega, self.params.dt)
+            step_ns += dt_ns
+        return out
+
+    def _command_at(self, t_ns: int) -> tuple[float, float]:
+        """The newest own command sent at or before ``t_ns`` (zero before the first)."""
+        for sent, v, omega in reversed(self._sent):
+            if sent <= t_ns:
+                return v, omega
+        return 0.0, 0.0
+
+    def _record_command(self, now_ns: int, v: float, omega: float) -> None:
+        self._sent.append((now_ns, v, omega))
+        horizon = now_ns - 2 * int(self.policy.max_prediction * 1e9)
+        while len(self._sent) > 1 and self._sent[1][0] < horizon:
+            self._sent.pop(0)
 
     def on_state(self, agent: int, tick: int, position_estimate: FloatArray, psi: float,
                  now_ns: int | None = None, stamp_ns: int | None = None) -> None:
@@ -210,6 +290,9 @@ class AgentCore:
         self._check_position(position_estimate, f'position estimate of agent {agent}')
         self._check_tick(tick, stamp_ns, now_ns, f'state of agent {agent}')
         self._latest_state[agent] = (tick, position_estimate, float(psi), -1 if now_ns is None else now_ns)
+        if not self.lockstep:
+            stamp = self.goal_stamp_ns + int(round(tick * self.params.dt * 1e9)) if stamp_ns is None else stamp_ns
+            _keep(self._state_history[agent], stamp, (position_estimate, float(psi)))
         if tick > self.stepped_tick:
             self._slot(tick).states[agent] = (position_estimate, float(psi))
 
@@ -222,6 +305,7 @@ class AgentCore:
         else:
             self.state = observe(self.params, self.state, pose)
         self.last_tick = tick
+        self._own_used = pose
         s = self.state
         return StateOut(
             tick=tick,
@@ -273,7 +357,21 @@ class AgentCore:
         own = self._latest_pose.get(self.agent_id)
         if own is None or self.last_tick <= self.stepped_tick:
             return None, 'no new own pose'
-        stamp_ns, pose = own
+        command, problem = self._free_running_command(now_ns, max_age_ns, own[0])
+        if command is None:
+            self._record_command(now_ns, 0.0, 0.0)
+        else:
+            self._record_command(now_ns, command.linear, command.angular)
+        return command, problem
+
+    def _free_running_command(self, now_ns: int, max_age_ns: int, stamp_ns: int) -> tuple[CommandOut | None, str]:
+        assert self._own_used is not None
+        pose = self._own_used
+        if self.policy.max_age is not None:
+            max_age_ns = int(self.policy.max_age * 1e9)
+        self._ticks.clear()
+        if self.policy.pairing in ('consistent', 'fresh'):
+            return self._consistent_command(now_ns, max_age_ns, stamp_ns, pose)
         missing = []
         for j in self.neighbours:
             p = self._latest_pose.get(j)
@@ -284,8 +382,48 @@ class AgentCore:
                 missing.append(f'state of agent {j}')
         if missing:
             return None, 'missing or stale: ' + ', '.join(missing)
-        self._ticks.clear()
         poses = np.array([self._latest_pose[j][1] for j in self.neighbours]).reshape(-1, 3)
         estimates = np.array([self._latest_state[j][1] for j in self.neighbours]).reshape(-1, 2)
         psi = np.array([self._latest_state[j][2] for j in self.neighbours])
         return self._step(self.last_tick, stamp_ns, pose, poses, estimates, psi), ''
+
+    def consistent_pair(self, agent: int) -> tuple[int, FloatArray, FloatArray, float] | None:
+        """The newest ``(stamp [ns], pose, position estimate, psi)`` of a neighbour whose pose and state of
+        that stamp both arrived (free-running), or None."""
+        poses, states = self._pose_history[agent], self._state_history[agent]
+        common = poses.keys() & states.keys()
+        if not common:
+            return None
+        stamp = max(common)
+        return stamp, poses[stamp], states[stamp][0], states[stamp][1]
+
+    def _consistent_command(self, now_ns: int, max_age_ns: int, stamp_ns: int,
+                            pose: FloatArray) -> tuple[CommandOut | None, str]:
+        pairs, missing = [], []
+        for j in self.neighbours:
+            pair = self.consistent_pair(j)
+            if pair is None:
+                lacking = [f'{what} of agent {j}' for what, history in (('pose', self._pose_history[j]),
+                                                                           ('state', self._state_history[j]))
+                           if not history]
+                missing.append(' and '.join(lacking) or f'pose and state of agent {j} of one tick')
+            elif now_ns - pair[0] > max_age_ns:
+                missing.append(f'state of agent {j} (the newest with its pose is {(now_ns - pair[0]) / 1e9:.2f} s old)')
+            elif self.policy.pairing == 'fresh':
+                latest_stamp, latest = self._latest_pose[j]
+                if latest_stamp > pair[0]:
+                    pair = (latest_stamp, latest, pair[2], float(wrap_angle(pair[3] + latest[2] - pair[1][2])))
+            pairs.append(pair)
+        if missing:
+            return None, 'missing or stale: ' + ', '.join(missing)
+        poses = np.array([p[1] for p in pairs]).reshape(-1, 3)
+        estimates = np.array([p[2] for p in pairs]).reshape(-1, 2)
+        psi = np.array([p[3] for p in pairs])
+        return self._step(self.last_tick, stamp_ns, pose, poses, estimates, psi), ''
+
+
+def _keep(history: dict[int, Any], stamp_ns: int, value: Any) -> None:
+    """Add to a per-neighbour history by stamp, forgetting the oldest beyond :data:`HISTORY`."""
+    history[stamp_ns] = value
+    while len(history) > HISTORY:
+        del history[min(history)]

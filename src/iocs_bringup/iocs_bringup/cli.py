@@ -7,6 +7,8 @@
     iocs compare BAG BAG...    runs side by side, CMAE against the first
     iocs replay BAG            republish a recording with its timing (--rate, --start, --loop, --topics)
     iocs view                  live view of a running system (web page on 127.0.0.1:8765, RViz markers)
+    iocs host --agents 2,3 --domain-id D --interface IF
+                               run some agents of a run started elsewhere with --remote-agents (docs/network.md)
 
 SCENARIO is a YAML path or the name of a file in config/scenarios (``paper_static``). Exit codes of
 ``run``: 0 converged, 1 not converged, 2 bad scenario or a failed process, 130 interrupted.
@@ -47,6 +49,58 @@ def resolve_scenario(name: str) -> Path:
                         f'(in {folder})')
 
 
+def parse_agent_list(text: str) -> tuple[int, ...]:
+    """``'1,2'`` -> ``(1, 2)``. Raises ValueError for anything but comma-separated non-negative integers."""
+    try:
+        agents = tuple(int(a) for a in text.split(',') if a.strip())
+    except ValueError:
+        raise ValueError(f'{text!r}: agents are comma-separated ids, e.g. 1,2') from None
+    if not agents or any(a < 0 for a in agents) or len(set(agents)) != len(agents):
+        raise ValueError(f'{text!r}: agents are comma-separated distinct ids >= 0, e.g. 1,2')
+    return agents
+
+
+def parse_remote_agents(values: list[str]) -> dict[int, str]:
+    """``['pi-a:1,2', '3']`` -> ``{1: 'pi-a', 2: 'pi-a', 3: ''}`` (agent -> the host it comes from)."""
+    out: dict[int, str] = {}
+    for value in values:
+        host, sep, agents = value.rpartition(':')
+        for agent in parse_agent_list(agents if sep else value):
+            if agent in out:
+                raise ValueError(f'agent {agent} is named twice in --remote-agents')
+            out[agent] = host
+    return out
+
+
+def _add_discovery(parser: argparse.ArgumentParser, help_range: str) -> None:
+    parser.add_argument('--discovery-range', default=os.environ.get('IOCS_DISCOVERY_RANGE', 'LOCALHOST'),
+                        choices=('LOCALHOST', 'SUBNET', 'OFF', 'SYSTEM_DEFAULT'), help=help_range)
+    parser.add_argument('--interface', default='', metavar='IF',
+                        help='DDS discovery and data on this network interface only (UDP; implies SUBNET there)')
+    parser.add_argument('--discovery-server', default='', metavar='ADDRESS:PORT',
+                        help='find the other processes through a Fast DDS discovery server (no multicast)')
+    parser.add_argument('--udp-only', action='store_true',
+                        help='no shared memory between local processes (every message a UDP packet)')
+
+
+def _discovery(args: argparse.Namespace) -> dict[str, object]:
+    return {'discovery_range': args.discovery_range, 'interface': args.interface,
+            'discovery_server': args.discovery_server, 'udp_only': args.udp_only}
+
+
+def _host(args: argparse.Namespace) -> int:
+    from iocs_bringup.host import HostOptions, serve
+    from iocs_bringup.processes import Discovery
+
+    options = HostOptions(
+        agents=parse_agent_list(args.agents), domain_id=args.domain_id,
+        discovery=Discovery(args.discovery_range, args.interface, args.discovery_server, args.udp_only),
+        name=args.name, scenario_file=resolve_scenario(args.scenario) if args.scenario else None,
+        hardware=args.hardware, camera=args.camera, camera_file=args.camera_file, hardware_file=args.hardware_file,
+        output_dir=Path(args.output), once=args.once, restart=args.restart, wait_timeout=args.wait_timeout)
+    return serve(options, lambda line: print(line, file=sys.stderr, flush=True))
+
+
 def _verdict(result: RunResult) -> str:
     if result.reason.startswith('error'):
         return 'FAILED'
@@ -73,6 +127,8 @@ def format_summary(result: RunResult) -> str:
         lines.append('  agent   position [m]   [px]    heading [rad]')
         for i, (p, h) in enumerate(zip(snap['position_error_m'], snap['heading_error_rad'], strict=True)):
             lines.append(f'  {i:5d}   {p:12.4f}   {float(m_to_px(p, mpp)):6.2f}    {h:+.4f}')
+    for k, event in enumerate(result.events):
+        lines.append(f'{"events" if k == 0 else "":14s}{event}')
     lines.append(f'bag           {result.bag_path or "(not recorded)"}')
     lines.append(f'run dir       {result.run_dir} (summary.json, logs/)')
     return '\n'.join(lines)
@@ -153,9 +209,13 @@ def main(argv: list[str] | None = None) -> int:
     p_run.add_argument('--seed', type=int, help='initial-pose seed (default: the scenario\'s)')
     p_run.add_argument('--output', default='runs', help='where run directories go (default: runs)')
     p_run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: from the pid)')
-    p_run.add_argument('--discovery-range', default=os.environ.get('IOCS_DISCOVERY_RANGE', 'LOCALHOST'),
-                       choices=('LOCALHOST', 'SUBNET', 'OFF', 'SYSTEM_DEFAULT'),
-                       help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
+    _add_discovery(p_run, 'ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
+    p_run.add_argument('--remote-agents', action='append', default=[], metavar='[HOST:]AGENTS',
+                       help='agents that `iocs host` runs on another machine, e.g. pi-a:1,2 (repeatable)')
+    p_run.add_argument('--remote-timeout', type=float, default=120.0,
+                       help='seconds to wait for the remote agents (default 120)')
+    p_run.add_argument('--restart', action='store_true',
+                       help='free-running: restart an agent process that dies (it rejoins from its pose)')
     p_run.add_argument('--no-record', action='store_true', help='do not write a bag')
     p_run.add_argument('--json', action='store_true', help='print the summary as JSON')
     p_run.add_argument('--hardware', choices=('sim', 'emulated', 'epuck'), default='sim',
@@ -168,6 +228,21 @@ def main(argv: list[str] | None = None) -> int:
                                              'no vision node, poses from your own camera node)')
     p_run.add_argument('--view', action='store_true', help='live view: a web page on 127.0.0.1 and RViz markers')
     p_run.add_argument('--view-port', type=int, default=8765, help='port of the live view (default 8765)')
+    p_host = sub.add_parser('host', help='run some agents of a run that `iocs run --remote-agents` started elsewhere')
+    p_host.add_argument('--agents', required=True, help='the agents to run here, e.g. 1,2')
+    p_host.add_argument('--domain-id', type=int, required=True, help="the run's ROS_DOMAIN_ID")
+    _add_discovery(p_host, 'ROS_AUTOMATIC_DISCOVERY_RANGE (LOCALHOST only finds runs on this machine)')
+    p_host.add_argument('--name', default='', help="this host's name in logs (default: the host name)")
+    p_host.add_argument('--scenario', help="use this scenario file instead of the run's /iocs/scenario")
+    p_host.add_argument('--hardware', choices=('sim', 'emulated', 'epuck'), default='sim',
+                        help="the run's --hardware (who publishes the poses)")
+    p_host.add_argument('--camera', action='store_true', help="the run's --camera")
+    p_host.add_argument('--camera-file', help="the run's --camera-file")
+    p_host.add_argument('--hardware-file', help="the run's --hardware-file")
+    p_host.add_argument('--output', default='runs', help='where host directories go (default: runs)')
+    p_host.add_argument('--once', action='store_true', help='exit after one run')
+    p_host.add_argument('--restart', action='store_true', help='restart an agent process that dies')
+    p_host.add_argument('--wait-timeout', type=float, help='give up when no run appears within this many seconds')
     p_view = sub.add_parser('view', help='live view of a running system: web page and /iocs/markers')
     p_view.add_argument('--port', type=int, default=8765)
     p_view.add_argument('--domain-id', type=int, help="ROS_DOMAIN_ID of the run to watch (default: the environment's)")
@@ -206,6 +281,12 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_ERROR
     if args.command == 'replay':
         return _replay(args)
+    if args.command == 'host':
+        try:
+            return _host(args)
+        except (ScenarioError, ValueError) as exc:
+            print(f'iocs host: {exc}', file=sys.stderr)
+            return EXIT_ERROR
     if args.command == 'view':
         from iocs_bringup import live
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -226,9 +307,11 @@ def main(argv: list[str] | None = None) -> int:
             print(_describe(load_scenario(path, overrides)))
             return 0
         result = run(path, overrides, output_dir=args.output, domain_id=args.domain_id,
-                     discovery_range=args.discovery_range, record=not args.no_record, seed=args.seed,
+                     record=not args.no_record, seed=args.seed,
                      view_port=args.view_port if args.view else None, hardware=args.hardware,
-                     hardware_file=args.hardware_file, camera=args.camera, camera_file=args.camera_file)
+                     hardware_file=args.hardware_file, camera=args.camera, camera_file=args.camera_file,
+                     remote_agents=parse_remote_agents(args.remote_agents), remote_timeout=args.remote_timeout,
+                     restart=args.restart, **_discovery(args))
     except ScenarioError as exc:
         print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
         return EXIT_ERROR

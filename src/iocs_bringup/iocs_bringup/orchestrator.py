@@ -27,7 +27,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -44,7 +44,15 @@ from iocs_agent.graph import PublisherWatch
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
 from iocs_agent.units import m_to_px
 from iocs_bringup.monitor import MonitorNode
-from iocs_bringup.processes import Child, DomainError, claim_domain, ros_environment, scoped_environment, stop_children
+from iocs_bringup.processes import (
+    Child,
+    Discovery,
+    DomainError,
+    claim_domain,
+    node_argv,
+    scoped_environment,
+    stop_children,
+)
 from iocs_bringup.rig import Backend, ProcessSpec, Rig, RigError, RigOptions, backend_for, config_dir, ros_parameters
 from iocs_bringup.rig import rig_for as build_rig
 from iocs_bringup.tracker import ConvergenceTracker
@@ -57,6 +65,7 @@ DRAIN_SECONDS = 0.5  # s between the end of a run and stopping its processes, fo
 STALL_SECONDS = 5.0  # s without a tick (lock-step) or a pose (free-running) before a run is declared stalled
 START_ATTEMPTS = 5  # calls of /iocs/start before giving up (a lossy network may lose one)
 START_ATTEMPT_SECONDS = 3.0
+MAX_RESTARTS = 5  # restarts of one process in a run (run(restart=True)) before its death ends the run
 
 
 class RunError(RuntimeError):
@@ -128,6 +137,12 @@ def run(
     camera: bool = False,
     camera_file: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
+    remote_agents: Mapping[int, str] | Sequence[int] = (),
+    remote_timeout: float | None = None,
+    interface: str = '',
+    discovery_server: str = '',
+    udp_only: bool = False,
+    restart: bool = False,
 ) -> RunResult:
     """Run a scenario end to end and return its result.
 
@@ -156,6 +171,14 @@ def run(
             (sim) or config/camera/webcam.yaml (epuck); ``'external'`` with ``epuck``: start no
             vision node and wait for someone else's poses on ``/agent_<i>/pose``.
         progress: called with a one-line status about once a second; default: stderr.
+        remote_agents: agents that other machines run (``iocs host --agents ...``), as ids or as
+            ``{agent: host name}`` (named in the error when they do not show up); they are waited for
+            (``remote_timeout`` s, default ``startup_timeout``) and judged like the others.
+        interface: discovery and data on this network interface only (implies range SUBNET there).
+        discovery_server: ``ADDRESS:PORT`` of a Fast DDS discovery server instead of multicast discovery.
+        udp_only: no shared memory between this machine's processes: every message is a UDP packet.
+        restart: an agent process that dies is started again (free-running only), up to
+            :data:`MAX_RESTARTS` times; each restart is an entry of ``RunResult.events``.
 
     Raises:
         ScenarioError: the scenario is invalid (nothing was started).
@@ -165,9 +188,14 @@ def run(
     scenario = load_scenario(scenario_path, [*overrides, *backend.scenario_overrides])
     stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
     run_dir = Path(output_dir) / f'{scenario.name}-{stamp}-{os.getpid()}'
+    remote = dict(remote_agents) if isinstance(remote_agents, Mapping) else {int(a): '' for a in remote_agents}
+    if restart and scenario.run.mode != 'free':
+        raise ValueError('restarting agents needs a free-running run (run.mode=free): a lock-step agent cannot '
+                         'rejoin in the middle of the ticks')
     options = RigOptions(run_dir, record, seed, view_port, _camera_settings(backend, camera_file),
-                         _hardware(backend, hardware_file, scenario.num_agents))
+                         _hardware(backend, hardware_file, scenario.num_agents), tuple(sorted(remote)))
     rig = build_rig(scenario, backend, options)
+    discovery = Discovery(discovery_range, interface, discovery_server, udp_only)
     try:
         claim = claim_domain(domain_id)
     except DomainError as exc:
@@ -180,7 +208,9 @@ def run(
         params_file.write_text(yaml.safe_dump(ros_parameters(rig, scenario_file, bag_path.resolve() if bag_path
                                                              else None), sort_keys=False))
         execution = _Execution(rig, scenario, run_dir, params_file, claim.domain_id, discovery_range,
-                               progress or _stderr_progress(sys.stderr), stall_timeout)
+                               progress or _stderr_progress(sys.stderr), stall_timeout, discovery=discovery,
+                               remote_hosts=remote, restart=restart,
+                               remote_timeout=startup_timeout if remote_timeout is None else remote_timeout)
         if claim.had_participants:
             execution.event(f'ROS_DOMAIN_ID {claim.domain_id} already had DDS participants: every publisher on the '
                             "run's topics that is not part of the run ends it")
@@ -240,7 +270,9 @@ class _Execution:
     """One run of a rig: its children, the monitor and what happened."""
 
     def __init__(self, rig: Rig, scenario: Scenario, run_dir: Path, params_file: Path, domain: int,
-                 discovery_range: str, show: Callable[[str], None], stall_timeout: float) -> None:
+                 discovery_range: str, show: Callable[[str], None], stall_timeout: float,
+                 discovery: Discovery | None = None, remote_hosts: Mapping[int, str] | None = None,
+                 restart: bool = False, remote_timeout: float = 60.0) -> None:
         self.rig = rig
         self.scenario = scenario
         self.run_dir = run_dir
@@ -249,7 +281,13 @@ class _Execution:
         self.discovery_range = discovery_range
         self.show = show
         self.stall_timeout = stall_timeout
-        self.env = ros_environment(domain, discovery_range)
+        self.discovery = discovery or Discovery(discovery_range)
+        self.env = self.discovery.environment(domain, run_dir)
+        self.remote_hosts = dict(remote_hosts or {})
+        self.remote_timeout = remote_timeout
+        self.restart = restart
+        self.restarts: dict[str, int] = {}
+        self._remote_gone: dict[str, float] = {}  # remote node -> time.monotonic() it left the graph
         self.children: list[tuple[ProcessSpec, Child]] = []
         self.events: list[str] = []
         self.tracker = ConvergenceTracker(scenario.formation, scenario.control, scenario.run.convergence_box,
@@ -266,8 +304,7 @@ class _Execution:
         sc = self.scenario
         context = rclpy.Context()
         # This process joins the run's graph too (the monitor): same domain and discovery range.
-        with scoped_environment({'ROS_AUTOMATIC_DISCOVERY_RANGE': self.discovery_range,
-                                 'ROS_DOMAIN_ID': str(self.domain)}):
+        with scoped_environment(self._monitor_environment()):
             rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
         monitor: MonitorNode | None = None
         started = time.monotonic()
@@ -322,7 +359,6 @@ class _Execution:
             run_time=run_time, cpu_seconds=cpu, events=list(self.events))
 
     def _start_children(self, timeout: float) -> None:
-        py = sys.executable
         deadline = time.monotonic() + timeout
         for spec in self.rig.processes:
             while not all(path.exists() for path in spec.start_after):
@@ -331,10 +367,20 @@ class _Execution:
                     missing = [str(p) for p in spec.start_after if not p.exists()]
                     raise RunError(f'{spec.name} waits for {", ".join(missing)}, which did not appear')
                 time.sleep(0.02)
-            argv = [py, '-m', spec.module, '--ros-args', '--params-file', str(self.params_file)]
-            if spec.namespace != '/':
-                argv += ['-r', f'__ns:={spec.namespace}']
-            self.children.append((spec, Child(spec.name, argv, self.env, self.run_dir / 'logs' / f'{spec.name}.log')))
+            self.children.append((spec, self._spawn(spec, f'{spec.name}.log')))
+
+    def _spawn(self, spec: ProcessSpec, log_name: str) -> Child:
+        return Child(spec.name, node_argv(spec.module, self.params_file, spec.namespace), self.env,
+                     self.run_dir / 'logs' / log_name)
+
+    def _monitor_environment(self) -> dict[str, str]:
+        """What this process's own participant (the monitor) needs of the run's environment."""
+        keys = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+                'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER', 'FASTDDS_BUILTIN_TRANSPORTS')
+        env = {k: self.env[k] for k in keys if k in self.env}
+        if self.discovery.server:
+            env['ROS_SUPER_CLIENT'] = 'TRUE'  # the monitor checks every topic's endpoints, not only its own
+        return env
 
     # -- waiting -----------------------------------------------------------------------------
 
@@ -344,7 +390,8 @@ class _Execution:
         expected = self.rig.expected_nodes()
         recorded = list(self.rig.record_topics)
         pose_topics = [names.pose_topic(i) for i in range(self.scenario.num_agents)]
-        deadline = time.monotonic() + timeout
+        started = time.monotonic()
+        deadline = started + timeout
         next_report = time.monotonic() + 10.0
         while True:
             executor.spin_once(timeout_sec=0.05)
@@ -359,11 +406,52 @@ class _Execution:
             what = (f'nodes {sorted(f"{ns.rstrip(chr(47))}/{n}" for n, ns in missing)}' if missing else '') + \
                 (f' unrecorded topics {unrecorded[:3]}' if unrecorded else '') + \
                 (f' no pose publisher on {no_source[:3]}' if no_source else '')
-            if time.monotonic() > deadline:
+            remote_missing = self._missing_remote(missing)
+            if remote_missing and len(remote_missing) == len(missing) and not unrecorded and not no_source:
+                if time.monotonic() > started + self.remote_timeout:
+                    raise RunError(self._remote_error(remote_missing))
+            elif time.monotonic() > deadline:
                 raise RunError(f'not up after {timeout:.0f} s: {what.strip()}')
             if time.monotonic() > next_report:
                 self.show(f'{self.scenario.name}: still waiting for {what.strip()}')
                 next_report = time.monotonic() + 10.0
+
+    def _missing_remote(self, missing: set[tuple[str, str]]) -> list[ProcessSpec]:
+        return [spec for spec in self.rig.remote if (spec.node, spec.namespace) in missing]
+
+    def _remote_error(self, specs: list[ProcessSpec]) -> str:
+        """Which remote agents did not show up, from which host, and the command that starts them there."""
+        by_host: dict[str, list[int]] = {}
+        for spec in specs:
+            agent = int(spec.parameters['agent_id'])
+            by_host.setdefault(self.remote_hosts.get(agent, ''), []).append(agent)
+        parts = []
+        for host, agents in sorted(by_host.items()):
+            ids = ','.join(map(str, sorted(agents)))
+            parts.append(f'agent(s) {ids} should come from {host or "another machine"}: is `iocs host --agents {ids} '
+                         f'--domain-id {self.domain} {self._discovery_flags()}` running there, on the same network?')
+        return f'remote agents did not appear in the graph after {self.remote_timeout:.0f} s: ' + '; '.join(parts)
+
+    def _discovery_flags(self) -> str:
+        d = self.discovery
+        if d.server:
+            return f'--discovery-server {d.server}'
+        return '--interface IF' if d.interface else f'--discovery-range {d.effective_range}'
+
+    def _watch_remote(self, monitor: MonitorNode) -> None:
+        """An event when a remote agent leaves the graph (its host stopped, or a partition longer than the
+        DDS lease) and when it comes back."""
+        present = set(monitor.get_node_names_and_namespaces())
+        now = time.monotonic()
+        for spec in self.rig.remote:
+            if (spec.node, spec.namespace) not in present:
+                if spec.name not in self._remote_gone:
+                    self._remote_gone[spec.name] = now
+                    host = self.remote_hosts.get(int(spec.parameters['agent_id']), '') or 'its host'
+                    self.event(f'remote {spec.name} left the graph (from {host})')
+            elif spec.name in self._remote_gone:
+                gone = now - self._remote_gone.pop(spec.name)
+                self.event(f'remote {spec.name} is back after {gone:.1f} s')
 
     def _call_start(self, monitor: MonitorNode, executor: Any) -> None:
         """Ask the referee to start; retried, since one request or answer may be lost."""
@@ -412,6 +500,8 @@ class _Execution:
                 next_check = now + 0.5
                 self._check_publishers()
                 self._forward_child_errors()
+                if self.rig.remote:
+                    self._watch_remote(monitor)
                 stalled = self._stall(monitor, now, t0, last_tick, last_tick_time)
                 if stalled:
                     self.show(f'{sc.name}: {stalled}')
@@ -446,13 +536,25 @@ class _Execution:
         return ''
 
     def _check_children(self) -> None:
-        for spec, child in self.children:
+        for k, (spec, child) in enumerate(self.children):
             if child.alive():
                 continue
             code = child.proc.returncode
             if spec.role == 'bridge':
                 self._dead_man(spec, code)
+            if self.restart and spec.role == 'agent' and self.restarts.get(spec.name, 0) < MAX_RESTARTS:
+                self._restart(k, spec, child, code)
+                continue
             raise RunError(f'{child.name} exited with code {code}; its log ({child.log_path}) ends:\n{child.tail()}')
+
+    def _restart(self, k: int, spec: ProcessSpec, child: Child, code: int) -> None:
+        """Start a dead agent again; it rejoins from the pose it sees (a fresh controller)."""
+        count = self.restarts[spec.name] = self.restarts.get(spec.name, 0) + 1
+        child.log.close()
+        tick = self.tracker.last.tick if self.tracker.last else 0
+        self.children[k] = (spec, self._spawn(spec, f'{spec.name}.restart{count}.log'))
+        self.event(f'{spec.name} exited with code {code} at tick {tick}; restarted ({count}/{MAX_RESTARTS}, '
+                   f'log logs/{spec.name}.restart{count}.log)')
 
     def _dead_man(self, spec: ProcessSpec, code: int) -> None:
         """A bridge died: its robot keeps its last speed (the firmware has no watchdog), so stop it here."""

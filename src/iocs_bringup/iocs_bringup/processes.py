@@ -18,9 +18,11 @@ import re
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 _ROS_ERROR = re.compile(r'\[(ERROR|FATAL)\] \[[0-9.]+\] \[[^\]]*\]: (.*)')
@@ -157,6 +159,114 @@ def ros_environment(domain_id: int, discovery_range: str = 'LOCALHOST',
     env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
     env['PYTHONUNBUFFERED'] = '1'
     return env
+
+
+DISCOVERY_RANGES = ('LOCALHOST', 'SUBNET', 'OFF', 'SYSTEM_DEFAULT')
+_SIOCGIFADDR = 0x8915
+_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- Written by iocs: DDS discovery and data on {interface} ({address}) only, UDPv4, no shared memory. -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>iocs_{interface}</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList><address>{address}</address></interfaceWhiteList>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="iocs_{interface}" is_default_profile="true">
+    <rtps>
+      <userTransports><transport_id>iocs_{interface}</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+
+def interface_address(interface: str) -> str:
+    """The IPv4 address of a network interface of this machine (in this network namespace).
+
+    Raises:
+        ValueError: no such interface, or it has no IPv4 address; the message lists the interfaces.
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            packed = fcntl.ioctl(sock.fileno(), _SIOCGIFADDR, interface.encode()[:15].ljust(256, b'\0'))
+        except OSError:
+            known = ', '.join(name for _index, name in socket.if_nameindex())
+            raise ValueError(f'network interface {interface!r} does not exist or has no IPv4 address '
+                             f'(interfaces here: {known})') from None
+    return socket.inet_ntoa(packed[20:24])
+
+
+@dataclass(frozen=True)
+class Discovery:
+    """How the ROS processes of a run find each other, and where their traffic may go.
+
+    Attributes:
+        range: ``ROS_AUTOMATIC_DISCOVERY_RANGE``; LOCALHOST (the default) keeps everything on this machine.
+        interface: only this network interface carries discovery and data (UDPv4 on its address,
+            no shared memory); implies range SUBNET on that interface alone.
+        server: ``address:port`` of a Fast DDS discovery server (``fastdds discovery -i 0 -l ADDRESS -p
+            PORT``): participants find each other through it, without multicast.
+        udp_only: no shared memory between the processes of one machine (``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``),
+            so that every message is a UDP packet (network namespaces on one machine).
+    """
+
+    range: str = 'LOCALHOST'
+    interface: str = ''
+    server: str = ''
+    udp_only: bool = False
+
+    def __post_init__(self) -> None:
+        if self.range not in DISCOVERY_RANGES:
+            raise ValueError(f'discovery range must be one of {", ".join(DISCOVERY_RANGES)}, got {self.range!r}')
+        if self.server and ':' not in self.server:
+            raise ValueError(f'a discovery server is ADDRESS:PORT (e.g. 192.168.1.10:11811), got {self.server!r}')
+
+    @property
+    def effective_range(self) -> str:
+        """The range the processes get: SUBNET when an interface or server is named (else LOCALHOST would
+        confine them to this machine)."""
+        return 'SUBNET' if (self.interface or self.server) and self.range == 'LOCALHOST' else self.range
+
+    def describe(self) -> str:
+        parts = [f'discovery range {self.effective_range}']
+        if self.interface:
+            parts.append(f'interface {self.interface} ({interface_address(self.interface)}) only')
+        if self.server:
+            parts.append(f'discovery server {self.server}')
+        if self.udp_only and not self.interface:
+            parts.append('UDP only')
+        return ', '.join(parts)
+
+    def environment(self, domain_id: int, profile_dir: Path, base: dict[str, str] | None = None) -> dict[str, str]:
+        """The environment of a run's processes; an interface's Fast DDS profile is written to ``profile_dir``.
+
+        Raises:
+            ValueError: the interface does not exist or has no IPv4 address.
+        """
+        env = ros_environment(domain_id, self.effective_range, base)
+        for key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER',
+                    'FASTDDS_BUILTIN_TRANSPORTS'):
+            env.pop(key, None)
+        if self.interface:
+            profile = Path(profile_dir) / f'fastdds-{self.interface}.xml'
+            profile.write_text(_PROFILE.format(interface=self.interface, address=interface_address(self.interface)))
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(profile.resolve())
+        elif self.udp_only:
+            env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+        if self.server:
+            env['ROS_DISCOVERY_SERVER'] = self.server
+        return env
+
+
+def node_argv(module: str, params_file: Path, namespace: str = '/') -> list[str]:
+    """The command line of a node process: ``python -m module`` with the run's params.yaml and namespace."""
+    argv = [sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file)]
+    if namespace != '/':
+        argv += ['-r', f'__ns:={namespace}']
+    return argv
 
 
 @contextlib.contextmanager

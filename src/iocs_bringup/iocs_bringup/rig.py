@@ -85,6 +85,7 @@ class Rig:
         truth_topics: per agent, the pose topic that tells where the robot really is (the simulator's
             or the emulator's truth where one exists, else the pose source's), judged by the monitor.
         camera: a vision node measures the poses (progress hints name the camera when poses stop).
+        remote: nodes of the run that another machine starts (``iocs host``): waited for, not started.
     """
 
     backend: str
@@ -93,10 +94,11 @@ class Rig:
     publishers: dict[str, frozenset[str]]
     truth_topics: tuple[str, ...]
     camera: bool = False
+    remote: tuple[ProcessSpec, ...] = ()
 
     def expected_nodes(self) -> set[tuple[str, str]]:
-        """(node, namespace) of every node the run waits for."""
-        return {(p.node, p.namespace) for p in self.processes}
+        """(node, namespace) of every node the run waits for, started here or on another machine."""
+        return {(p.node, p.namespace) for p in (*self.processes, *self.remote)}
 
     @property
     def participants(self) -> int:
@@ -118,6 +120,7 @@ class RigOptions:
         view_port: start the live view on this port.
         camera: the vision node's settings (``iocs_vision.config.CameraConfig``), or None.
         hardware: the robots of the ``epuck`` backend (``epuck_bridge.config.Hardware``), or None.
+        remote_agents: agents that another machine runs (``iocs host``): expected, not started here.
     """
 
     run_dir: Path
@@ -126,6 +129,7 @@ class RigOptions:
     view_port: int | None = None
     camera: Any = None
     hardware: Any = None
+    remote_agents: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -170,6 +174,7 @@ class _Builder:
         self.publishers: dict[str, set[str]] = {}
         self.truth: list[str] = [names.pose_topic(i) for i in range(self.n)]
         self.camera = False
+        self.remote: list[ProcessSpec] = []
 
     def add(self, spec: ProcessSpec, publishes: tuple[str, ...] = ()) -> ProcessSpec:
         self.processes.append(spec)
@@ -182,7 +187,8 @@ class _Builder:
 
     def rig(self, backend: str) -> Rig:
         return Rig(backend, tuple(self.processes), dict(self.record),
-                   {t: frozenset(p) for t, p in self.publishers.items()}, tuple(self.truth), self.camera)
+                   {t: frozenset(p) for t, p in self.publishers.items()}, tuple(self.truth), self.camera,
+                   tuple(self.remote))
 
 
 def _pose_topics(n: int) -> tuple[str, ...]:
@@ -276,6 +282,9 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         raise RigError(f'the {backend.name} backend needs camera settings')
     b = _Builder(scenario, options)
     n = b.n
+    unknown = sorted(set(options.remote_agents) - set(range(n)))
+    if unknown:
+        raise RigError(f'remote agents {unknown} are not agents of {scenario.name} (0..{n - 1})')
     if options.record:
         b.add(ProcessSpec('recorder', 'iocs_bringup.recorder', names.RECORDER_NODE, role='recorder'))
     b.add(ProcessSpec('referee', 'iocs_bringup.referee', names.REFEREE_NODE, role='referee'),
@@ -286,9 +295,14 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
                           role='view'), publishes=(names.MARKERS_TOPIC,))
     pose_sources = ','.join(sorted(b.publishers.get(names.pose_topic(0), ())))
     for i in range(n):
-        b.add(ProcessSpec(f'agent_{i}', 'iocs_agent.node', names.AGENT_NODE, names.agent_namespace(i),
-                          parameters={'agent_id': i, 'pose_publishers': pose_sources}, role='agent'),
-              publishes=(names.state_topic(i), names.cmd_topic(i)))
+        spec = ProcessSpec(f'agent_{i}', 'iocs_agent.node', names.AGENT_NODE, names.agent_namespace(i),
+                           parameters={'agent_id': i, 'pose_publishers': pose_sources}, role='agent')
+        if i in options.remote_agents:
+            b.remote.append(spec)
+            for topic in (names.state_topic(i), names.cmd_topic(i)):
+                b.publishers.setdefault(topic, set()).add(spec.full_name)
+        else:
+            b.add(spec, publishes=(names.state_topic(i), names.cmd_topic(i)))
     b.record.update({names.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', names.SCENARIO_TOPIC: 'std_msgs/msg/String'})
     if scenario.run.mode == 'lockstep':
         b.record[names.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
@@ -298,7 +312,7 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         b.record[names.cmd_topic(i)] = 'geometry_msgs/msg/Twist'
     rig = b.rig(backend.name)
     if not options.record:
-        rig = Rig(rig.backend, rig.processes, {}, rig.publishers, rig.truth_topics, rig.camera)
+        rig = Rig(rig.backend, rig.processes, {}, rig.publishers, rig.truth_topics, rig.camera, rig.remote)
     if rig.participants > LOCALHOST_PARTICIPANT_LIMIT:
         raise RigError(f'this run needs {rig.participants} ROS processes ({n} agents); with LOCALHOST discovery '
                        f'Fast DDS matches at most {LOCALHOST_PARTICIPANT_LIMIT}: use fewer agents')
