@@ -266,3 +266,90 @@ def wait_for_line(stream, predicate, what: str, limit: float = 600.0) -> str:
         if time.monotonic() > end:
             break
     raise AssertionError(f'never saw {what}')
+
+
+def iocs_argv(*args: str) -> list[str]:
+    """``python -m iocs_bringup.cli ARGS`` (the ``iocs`` command of this venv)."""
+    return [sys.executable, '-m', 'iocs_bringup.cli', *args]
+
+
+@dataclass
+class MultiHostRun:
+    """One ``iocs run`` on the lab's first host with remote agents on the others (``iocs host --once``)."""
+
+    lab: Lab
+    scenario: str
+    placement: dict[str, tuple[int, ...]]  # host -> the agents it runs (the first host: the run)
+    domain_id: int
+    output: Path
+    overrides: tuple[str, ...] = ('run.mode=free',)
+    extra: tuple[str, ...] = ()  # more `iocs run` arguments (e.g. --restart)
+    host_extra: tuple[str, ...] = ()  # more `iocs host` arguments (e.g. --agent-param stale_after=0.5)
+
+    def __post_init__(self) -> None:
+        self.hosts: list[subprocess.Popen] = []
+        self.run: subprocess.Popen | None = None
+        self.stderr_seen = ''
+
+    def wait_for_tick(self, tick: int, limit: float = 600.0) -> int:
+        """Read the run's progress lines until it reports ``tick`` or later; returns the tick seen."""
+        assert self.run is not None and self.run.stderr is not None
+        end = time.monotonic() + limit
+        for line in self.run.stderr:
+            self.stderr_seen += line
+            if ': tick ' in line:
+                seen = int(line.split(': tick ')[1].split()[0])
+                if seen >= tick:
+                    return seen
+            if time.monotonic() > end:
+                break
+        raise AssertionError(f'the run never reached tick {tick}:\n{self.stderr_seen[-3000:]}')
+
+    def start(self) -> subprocess.Popen:
+        main, *others = list(self.placement)
+        remote = []
+        for name in others:
+            agents = ','.join(map(str, self.placement[name]))
+            remote += ['--remote-agents', f'{name}:{agents}']
+            host = self.lab.hosts[name]
+            self.hosts.append(subprocess.Popen(
+                host.argv(iocs_argv('host', '--agents', agents, '--domain-id', str(self.domain_id),
+                                    '--interface', LAN, '--name', name, '--once', '--output', str(self.output),
+                                    *self.host_extra)),
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True))
+        sets = [a for o in self.overrides for a in ('--set', o)]
+        self.run = subprocess.Popen(
+            self.lab.hosts[main].argv(iocs_argv('run', self.scenario, *sets, '--domain-id', str(self.domain_id),
+                                                '--interface', LAN, *remote, '--output', str(self.output),
+                                                '--no-record', '--json', *self.extra)),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        return self.run
+
+    def finish(self, limit: float = 900.0) -> dict:
+        """Wait for the run's JSON summary (a hang guard of ``limit`` s) and for the hosts to exit."""
+        import json
+
+        assert self.run is not None
+        out, err = self.run.communicate(timeout=limit)
+        self.stderr_tail = (self.stderr_seen + (err or ''))[-3000:]
+        for proc in self.hosts:
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                pass
+        try:
+            return json.loads(out)
+        except ValueError:
+            raise AssertionError(f'no summary from iocs run (exit {self.run.returncode}):\n'
+                                 f'{self.stderr_tail}') from None
+
+    def close(self) -> None:
+        for proc in [*([self.run] if self.run else []), *self.hosts]:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        for proc in [*([self.run] if self.run else []), *self.hosts]:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()

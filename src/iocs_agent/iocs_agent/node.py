@@ -7,6 +7,9 @@ Parameters:
     agent_id (int): this agent; 0 is the leader. Required.
     scenario_file (str): the scenario YAML (gains, graph, control variant, run mode). Required.
     stale_after (float, s, default 0.25): free-running: inputs older than this stop the robot.
+    neighbour_pairing (str, default consistent): free-running: ``consistent`` uses a neighbour's state
+        with its pose of the same stamp; ``latest`` the newest of each (see runtime.NeighbourPolicy).
+    predict_own (bool, default true): free-running: carry the own pose forward over the loop's delay.
     pose_publishers (str, default ''): comma-separated full names of the nodes allowed to publish the
         pose topics (the run's pose source, e.g. ``/iocs_sim``); '' accepts any (your own camera).
     check_publishers (bool, default true): once a second, compare the publishers of every input
@@ -33,12 +36,13 @@ from rclpy.parameter import Parameter
 from iocs_agent import names, qos
 from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
 from iocs_agent.graph import PublisherWatch
-from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError
+from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
+NEIGHBOUR_DEPTH = 25  # free-running: neighbour messages queued per topic (0.5 s at 50 Hz)
 # Poses farther outside the arena than this many arena sizes are refused as absurd: the paper's faithful
 # eq. 21 sends point robots several metres out, a broken or hostile source sends 1e6 m.
 PLAUSIBLE_MARGIN = 10.0
@@ -64,6 +68,10 @@ class AgentNode(Node):
         self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
         self.declare_parameter('stale_after', 0.25, ParameterDescriptor(
             description='free-running: inputs older than this [s] stop the robot'))
+        self.declare_parameter('neighbour_pairing', 'consistent', ParameterDescriptor(
+            description="free-running: 'consistent' (a neighbour's state with its pose of the same stamp) or 'latest'"))
+        self.declare_parameter('predict_own', True, ParameterDescriptor(
+            description="free-running: carry the own pose forward over the loop's measured delay"))
         self.declare_parameter('pose_publishers', '', ParameterDescriptor(
             description="comma-separated full names of the pose topics' only publishers ('': any)"))
         self.declare_parameter('check_publishers', True, ParameterDescriptor(
@@ -80,6 +88,8 @@ class AgentNode(Node):
         self.mode = self.scenario.run.mode
         self.neighbours = self.scenario.formation.neighbours(self.agent_id)
         self.stale_after_ns = int(float(self.get_parameter('stale_after').value) * 1e9)
+        self.policy = NeighbourPolicy(str(self.get_parameter('neighbour_pairing').value),
+                                      predict_own=bool(self.get_parameter('predict_own').value))
         self.core: AgentCore | None = None
         self._early: list[Callable[[], None]] = []
         self._pending: CommandOut | None = None
@@ -93,12 +103,17 @@ class AgentNode(Node):
         self.cmd_pub = self.create_publisher(Twist, 'cmd_vel', qos.command_qos(self.mode),
                                              event_callbacks=pub_events)
         sub_qos = qos.subscriber_qos(self.mode)
+        # Free-running: every neighbour message that came is kept (not only the newest), so that a pose and
+        # a state of one stamp can be paired even when this process was late to take them (runtime.NeighbourPolicy).
+        neighbour_qos = qos.subscriber_qos(self.mode)
+        if self.mode != 'lockstep':
+            neighbour_qos.depth = NEIGHBOUR_DEPTH
         for agent in [self.agent_id, *self.neighbours]:
             self.create_subscription(PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
-                                     sub_qos, event_callbacks=sub_events)
+                                     sub_qos if agent == self.agent_id else neighbour_qos, event_callbacks=sub_events)
         for agent in self.neighbours:
             self.create_subscription(AgentState, names.state_topic(agent), lambda msg, a=agent: self._on_state(a, msg),
-                                     sub_qos, event_callbacks=sub_events)
+                                     neighbour_qos, event_callbacks=sub_events)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
         self._watch = PublisherWatch(self)
@@ -155,7 +170,8 @@ class AgentNode(Node):
             arena = self.scenario.arena
             bounds = InputBounds.around(arena.width, arena.height, PLAUSIBLE_MARGIN * max(arena.width, arena.height))
             self.core = AgentCore(self.agent_id, self.neighbours, self.scenario.control, desired,
-                                  stamp_to_ns(msg.header.stamp), lockstep=self.mode == 'lockstep', bounds=bounds)
+                                  stamp_to_ns(msg.header.stamp), lockstep=self.mode == 'lockstep', bounds=bounds,
+                                  policy=self.policy)
             early, self._early = self._early, []
             for replay in early:
                 replay()

@@ -72,8 +72,12 @@ class NeighbourPolicy:
             (the newest stamp of which both arrived), as in a lock-step tick, so that its psi and
             heading (and its estimate and position) belong together however late they are;
             ``latest``: the newest pose and the newest state, whatever their ticks.
-        max_age: a neighbour's data older than this [s] (by stamp; ``latest``: by arrival for states)
-            stops the robot until fresh data comes; None: the caller's ``max_age_ns``.
+        max_age: a neighbour whose last state arrived longer ago than this [s] (and, with ``latest``,
+            whose newest pose is older than this by stamp) stops the robot until it talks again; None:
+            the caller's ``max_age_ns`` (the node's ``stale_after``). Arrival, not stamp, so that this
+            process being late to take its messages (a loaded machine) is not taken for a silent neighbour.
+        hold: ``consistent``: a pose and state of one stamp are used up to this old [s] by stamp, while
+            newer ones of that neighbour are missing (lost, late); older stops the robot.
         predict_own: compensate the delay of the agent's own loop (pose source -> agent -> robot): the
             own pose of stamp s, received at t, is carried forward by the commands this agent already
             sent, over the simulator ticks in (s, t + (t - s)) (the command path taken as long as the
@@ -84,6 +88,7 @@ class NeighbourPolicy:
 
     pairing: str = 'consistent'
     max_age: float | None = None
+    hold: float = 1.0
     predict_own: bool = True
     max_prediction: float = 0.3
 
@@ -407,7 +412,9 @@ class AgentCore:
                                                                            ('state', self._state_history[j]))
                            if not history]
                 missing.append(' and '.join(lacking) or f'pose and state of agent {j} of one tick')
-            elif now_ns - pair[0] > max_age_ns:
+            elif now_ns - self._latest_state[j][3] > max_age_ns:
+                missing.append(f'state of agent {j} (none for {(now_ns - self._latest_state[j][3]) / 1e9:.2f} s)')
+            elif now_ns - pair[0] > self.policy.hold * 1e9:
                 missing.append(f'state of agent {j} (the newest with its pose is {(now_ns - pair[0]) / 1e9:.2f} s old)')
             elif self.policy.pairing == 'fresh':
                 latest_stamp, latest = self._latest_pose[j]

@@ -60,6 +60,19 @@ def parse_agent_list(text: str) -> tuple[int, ...]:
     return agents
 
 
+def parse_parameters(values: list[str]) -> dict[str, object]:
+    """``['stale_after=0.5']`` -> ``{'stale_after': 0.5}`` (values parsed as YAML)."""
+    import yaml
+
+    out: dict[str, object] = {}
+    for value in values:
+        name, sep, text = value.partition('=')
+        if not sep or not name:
+            raise ValueError(f'{value!r}: a parameter is NAME=VALUE, e.g. stale_after=0.5')
+        out[name] = yaml.safe_load(text)
+    return out
+
+
 def parse_remote_agents(values: list[str]) -> dict[int, str]:
     """``['pi-a:1,2', '3']`` -> ``{1: 'pi-a', 2: 'pi-a', 3: ''}`` (agent -> the host it comes from)."""
     out: dict[int, str] = {}
@@ -97,7 +110,8 @@ def _host(args: argparse.Namespace) -> int:
         discovery=Discovery(args.discovery_range, args.interface, args.discovery_server, args.udp_only),
         name=args.name, scenario_file=resolve_scenario(args.scenario) if args.scenario else None,
         hardware=args.hardware, camera=args.camera, camera_file=args.camera_file, hardware_file=args.hardware_file,
-        output_dir=Path(args.output), once=args.once, restart=args.restart, wait_timeout=args.wait_timeout)
+        output_dir=Path(args.output), once=args.once, restart=args.restart, wait_timeout=args.wait_timeout,
+        agent_parameters=parse_parameters(args.agent_param))
     return serve(options, lambda line: print(line, file=sys.stderr, flush=True))
 
 
@@ -242,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     p_host.add_argument('--output', default='runs', help='where host directories go (default: runs)')
     p_host.add_argument('--once', action='store_true', help='exit after one run')
     p_host.add_argument('--restart', action='store_true', help='restart an agent process that dies')
+    p_host.add_argument('--agent-param', action='append', default=[], metavar='NAME=VALUE',
+                        help='a ROS parameter of the agents started here (repeatable), e.g. stale_after=0.5')
     p_host.add_argument('--wait-timeout', type=float, help='give up when no run appears within this many seconds')
     p_view = sub.add_parser('view', help='live view of a running system: web page and /iocs/markers')
     p_view.add_argument('--port', type=int, default=8765)

@@ -18,6 +18,7 @@ their stamps.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import socket
@@ -69,6 +70,7 @@ class HostOptions:
         once: exit after one run instead of waiting for the next.
         restart: restart an agent process that dies.
         wait_timeout: give up waiting for a run after this many seconds (None: wait until Ctrl-C).
+        agent_parameters: extra ROS parameters of this host's agents (e.g. ``stale_after``).
     """
 
     agents: tuple[int, ...]
@@ -84,6 +86,7 @@ class HostOptions:
     once: bool = False
     restart: bool = False
     wait_timeout: float | None = None
+    agent_parameters: dict[str, Any] = field(default_factory=dict)
 
 
 def host_name(name: str = '') -> str:
@@ -108,7 +111,8 @@ def agent_specs(scenario: Scenario, options: HostOptions, run_dir: Path) -> list
     rig_options = RigOptions(run_dir, record=False, camera=_camera_settings(backend, options.camera_file),
                              hardware=_hardware(backend, options.hardware_file, scenario.num_agents))
     rig = build_rig(scenario, backend, rig_options)
-    return [p for p in rig.processes if p.role == 'agent' and int(p.parameters['agent_id']) in options.agents]
+    return [dataclasses.replace(p, parameters={**p.parameters, **options.agent_parameters}) for p in rig.processes
+            if p.role == 'agent' and int(p.parameters['agent_id']) in options.agents]
 
 
 class _HostNode(Node):
