@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from iocs_agent.runtime import AgentCore, InputBounds, NeighbourPolicy
+from iocs_agent.runtime import AgentCore, InputBounds, InputError, NeighbourPolicy
 from iocs_agent.scenario import Scenario
 from iocs_bringup.tracker import ConvergenceTracker
 from iocs_sim.world import World
@@ -37,11 +37,24 @@ class Network:
     delay: float = 0.0
     jitter: float = 0.0
     cuts: Sequence[tuple[int, float, float]] = ()  # (host, from [s], to [s])
+    reliable_commands: bool = False  # commands as a reliable DDS topic: in order, a lost one resent
     seed: int = 0
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
+
+    def reliable_transit(self, a: int, b: int, t: float, period: float) -> float | None:
+        """A reliable message: each loss costs the gap's discovery (the next message, ``period``) and a
+        NACK and resend (two more crossings); None only while a cut lasts."""
+        extra = 0.0
+        while True:
+            hop = self.transit(a, b, t + extra)
+            if hop is not None:
+                return extra + hop
+            if a != b and any(h in (a, b) and start <= t + extra < end for h, start, end in self.cuts):
+                return None
+            extra += period + 2 * max(self.delay, LOCAL_DELAY)
 
     def transit(self, a: int, b: int, t: float) -> float | None:
         """Delivery delay [s] of a message sent at ``t`` from host ``a`` to ``b``, None when it is lost."""
@@ -80,6 +93,7 @@ def free_running(scenario: Scenario, hosts: Sequence[int], network: Network, pol
     tracker = ConvergenceTracker(formation, sc.control, sc.run.convergence_box, max_ticks, arena)
     commands = np.zeros((n, 2))
     command_time = np.zeros(n)
+    last_command = np.zeros(n)
     queue: list[tuple[float, int, Callable[[], None]]] = []
     order = itertools.count()
     stopped = 0
@@ -88,6 +102,12 @@ def free_running(scenario: Scenario, hosts: Sequence[int], network: Network, pol
         hop = network.transit(a, b, t)
         if hop is not None:
             heapq.heappush(queue, (t + hop, next(order), lambda: deliver(t + hop)))
+
+    def take(deliver: Callable[[], object]) -> None:
+        try:
+            deliver()
+        except InputError:  # refused, as the node drops it (e.g. a robot far outside the arena)
+            pass
 
     def on_command(i: int, v: float, w: float, t: float) -> None:
         commands[i] = (v, w)
@@ -105,7 +125,14 @@ def free_running(scenario: Scenario, hosts: Sequence[int], network: Network, pol
         command, problem = core.free_running_command(int(t * NS), int(STALE_AFTER * NS))
         v, w = (0.0, 0.0) if problem else (command.linear, command.angular)
         stopped += bool(problem)
-        send(hosts[i], 0, t, lambda tt, v=v, w=w: on_command(i, v, w, tt))
+        if network.reliable_commands:
+            hop = network.reliable_transit(hosts[i], 0, t, dt)
+            if hop is not None:
+                arrival = max(t + hop, last_command[i])  # in order: a command waits for the lost one before it
+                last_command[i] = arrival
+                heapq.heappush(queue, (arrival, next(order), lambda v=v, w=w, a=arrival: on_command(i, v, w, a)))
+        else:
+            send(hosts[i], 0, t, lambda tt, v=v, w=w: on_command(i, v, w, tt))
 
     def publish(tick: int, t: float) -> None:
         stamp = tick * dt_ns
@@ -123,7 +150,7 @@ def free_running(scenario: Scenario, hosts: Sequence[int], network: Network, pol
     for tick in range(1, max_ticks + 1):
         t = tick * dt
         while queue and queue[0][0] < t:
-            heapq.heappop(queue)[2]()
+            take(heapq.heappop(queue)[2])
         timed_out = t - command_time > sc.run.command_timeout
         commands[timed_out] = 0.0
         poses = world.step(poses, commands[:, 0], commands[:, 1])

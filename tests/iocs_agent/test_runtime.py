@@ -2,9 +2,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 
+from iocs_agent.kinematics import integrate_unicycle
 from iocs_agent.law import ControlParams
-from iocs_agent.runtime import AgentCore, InputBounds, InputError
+from iocs_agent.runtime import AgentCore, InputBounds, InputError, NeighbourPolicy
 
 DT_NS = 20_000_000
 PARAMS = ControlParams()
@@ -148,3 +150,111 @@ def test_absurd_positions_are_refused():
     assert c.state is None
     unbounded = core(bounds=InputBounds())
     assert unbounded.on_pose(2, 0, np.array([1e6, 0.4, 0.1])) is not None
+
+
+# -- free-running: late and missing neighbour data (NeighbourPolicy) --------------------------------
+
+
+def free_core(policy=None, agent=2, neighbours=(1, 0)):
+    return AgentCore(agent, list(neighbours), PARAMS, [(0, np.array([0.5, 0.6]))], 0, lockstep=False, bounds=ARENA,
+                     policy=policy)
+
+
+def test_a_state_is_paired_with_the_neighbours_pose_of_its_own_stamp():
+    c = free_core()
+    for tick in (10, 11):
+        for j in (1, 0):
+            c.on_pose(j, tick * DT_NS, np.array([0.1 * j, 0.2, 0.1 * tick]), now_ns=tick * DT_NS)
+    for j in (1, 0):
+        c.on_state(j, 10, np.array([0.1 * j, 0.2]), 0.3, now_ns=11 * DT_NS, stamp_ns=10 * DT_NS)
+    stamp, pose, estimate, psi = c.consistent_pair(1)
+    assert stamp == 10 * DT_NS and pose[2] == pytest.approx(1.0) and psi == 0.3  # not the newer pose of tick 11
+    c.on_pose(2, 11 * DT_NS, np.array([0.3, 0.4, 0.1]), now_ns=11 * DT_NS)
+    command, problem = c.free_running_command(11 * DT_NS, 250_000_000)
+    assert problem == '' and command.tick == 11
+    latest = free_core(NeighbourPolicy('latest'))
+    assert latest.policy.pairing == 'latest'
+    with pytest.raises(ValueError, match='pairing'):
+        NeighbourPolicy('newest')
+
+
+def test_an_old_pair_is_held_while_the_neighbour_talks_and_a_silent_neighbour_stops_the_robot():
+    c = free_core(NeighbourPolicy(hold=1.0))
+    feed = 10
+    for j in (1, 0):
+        c.on_pose(j, feed * DT_NS, np.array([0.1 * j, 0.2, 0.0]), now_ns=feed * DT_NS)
+        c.on_state(j, feed, np.array([0.1 * j, 0.2]), 0.0, now_ns=feed * DT_NS, stamp_ns=feed * DT_NS)
+    # 0.6 s later: newer states keep arriving but their poses were lost: the pair of tick 10 is held.
+    now = 40 * DT_NS
+    for j in (1, 0):
+        c.on_state(j, 39, np.array([0.1 * j, 0.2]), 0.0, now_ns=now, stamp_ns=39 * DT_NS)
+    c.on_pose(2, now, np.array([0.3, 0.4, 0.1]), now_ns=now)
+    assert c.free_running_command(now, 250_000_000)[1] == ''
+    # 1.2 s after tick 10: held too long.
+    now = 70 * DT_NS
+    for j in (1, 0):
+        c.on_state(j, 69, np.array([0.1 * j, 0.2]), 0.0, now_ns=now, stamp_ns=69 * DT_NS)
+    c.on_pose(2, now, np.array([0.3, 0.4, 0.1]), now_ns=now)
+    command, problem = c.free_running_command(now, 250_000_000)
+    assert command is None and 'state of agent 1 (the newest with its pose is 1.20 s old)' in problem
+    # A neighbour whose states stopped arriving (by arrival time, not stamp) stops the robot at once.
+    for j in (1, 0):
+        c.on_pose(j, 71 * DT_NS, np.array([0.1 * j, 0.2, 0.0]), now_ns=71 * DT_NS)
+    c.on_state(0, 71, np.array([0.0, 0.2]), 0.0, now_ns=71 * DT_NS, stamp_ns=71 * DT_NS)
+    c.on_state(1, 71, np.array([0.1, 0.2]), 0.0, now_ns=71 * DT_NS, stamp_ns=71 * DT_NS)
+    now = 86 * DT_NS  # 0.3 s without any state of agent 1 or 0
+    c.on_pose(2, now, np.array([0.3, 0.4, 0.1]), now_ns=now)
+    command, problem = c.free_running_command(now, 250_000_000)
+    assert command is None and 'state of agent 1 (none for 0.30 s)' in problem
+
+
+def test_own_pose_prediction_carries_the_pose_by_the_commands_sent_and_is_off_for_a_prompt_pose():
+    c = free_core(agent=0, neighbours=())  # the leader: steps on its own pose alone
+    sent = {}
+    for tick in (0, 1):  # prompt poses: commands sent at 0 and 20 ms
+        c.on_pose(0, tick * DT_NS, np.array([0.5, 0.5, 0.0]), now_ns=tick * DT_NS)
+        command, _ = c.free_running_command(tick * DT_NS, 250_000_000)
+        sent[20 * tick] = (command.linear, command.angular)
+    assert sent[20] != (0.0, 0.0)
+    # A pose that arrives within the tick it was taken: nothing to predict.
+    assert np.allclose(c.predict_own_pose(DT_NS, np.array([0.5, 0.5, 0.0]), DT_NS + 1_000_000), [0.5, 0.5, 0.0])
+    # Taken 60 ms before it arrived: the commands already sent move it over the simulator's ticks at
+    # 40 .. 120 ms, before a command sent now (at 80 ms) lands, 60 ms later.
+    predicted = c.predict_own_pose(DT_NS, np.array([0.5, 0.5, 0.0]), DT_NS + 60_000_000)
+    expected = np.array([0.5, 0.5, 0.0])
+    for step_ms in (40, 60, 80, 100, 120):
+        # each tick drives the newest command sent 60 ms (the pose's delay) before it, if any
+        v, w = max(((t, c) for t, c in sent.items() if t <= step_ms - 60), default=(0, (0.0, 0.0)))[1]
+        expected = integrate_unicycle(expected, v, w, PARAMS.dt)
+    assert np.allclose(predicted, expected)
+    assert not np.allclose(predicted, [0.5, 0.5, 0.0])
+
+
+def test_the_published_psi_is_as_of_the_pose_of_its_stamp():
+    c = free_core(agent=0, neighbours=())
+    for tick in (0, 1):
+        c.on_pose(0, tick * DT_NS, np.array([0.5, 0.5, 0.0]), now_ns=tick * DT_NS)
+        command, _ = c.free_running_command(tick * DT_NS, 250_000_000)
+    assert abs(command.angular) > 0 or abs(command.linear) > 0
+    predicted = c.predict_own_pose(2 * DT_NS, np.array([0.5, 0.5, 0.2]), 2 * DT_NS + 80_000_000)
+    late = c.on_pose(0, 2 * DT_NS, np.array([0.5, 0.5, 0.2]), now_ns=2 * DT_NS + 80_000_000)
+    assert c.state.psi == pytest.approx(predicted[2])  # the leader's psi is its (predicted) heading
+    assert late.psi == pytest.approx(0.2)  # what it tells the neighbours goes with its pose of that stamp
+
+
+def test_in_the_network_model_loss_and_delay_break_the_old_agent_and_not_the_new_one():
+    """20 % loss and 50 ms delay between three hosts (tests/netsim.py, deterministic): the agents of
+    before (newest pose and state, no prediction) never converge; those of now do."""
+    from netsim import Network, free_running
+
+    from iocs_agent.scenario import load_scenario
+
+    sc = load_scenario(SCENARIOS / 'circle_4.yaml', ['run.mode=free'])
+    hosts = [0, 1, 1, 2]
+    new = free_running(sc, hosts, Network(loss=0.2, delay=0.05, seed=1), NeighbourPolicy(), max_ticks=1000, seed=1)
+    old = free_running(sc, hosts, Network(loss=0.2, delay=0.05, seed=1), NeighbourPolicy('latest', predict_own=False),
+                       max_ticks=1000, seed=1)
+    assert new.converged_tick is not None and new.converged_tick < 400, new
+    assert old.converged_tick is None, old
+    clean = free_running(sc, hosts, Network(), NeighbourPolicy(), max_ticks=1000, seed=1)
+    assert clean.converged_tick is not None and clean.converged_tick < new.converged_tick

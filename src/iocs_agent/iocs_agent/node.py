@@ -42,7 +42,7 @@ from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
-NEIGHBOUR_DEPTH = 25  # free-running: neighbour messages queued per topic (0.5 s at 50 Hz)
+NEIGHBOUR_DEPTH = 5  # free-running: neighbour messages queued per topic (0.1 s at 50 Hz; a late process lags by at most that)
 # Poses farther outside the arena than this many arena sizes are refused as absurd: the paper's faithful
 # eq. 21 sends point robots several metres out, a broken or hostile source sends 1e6 m.
 PLAUSIBLE_MARGIN = 10.0
@@ -106,7 +106,7 @@ class AgentNode(Node):
         # Free-running: every neighbour message that came is kept (not only the newest), so that a pose and
         # a state of one stamp can be paired even when this process was late to take them (runtime.NeighbourPolicy).
         neighbour_qos = qos.subscriber_qos(self.mode)
-        if self.mode != 'lockstep':
+        if self.mode != 'lockstep' and self.policy.pairing != 'latest':
             neighbour_qos.depth = NEIGHBOUR_DEPTH
         for agent in [self.agent_id, *self.neighbours]:
             self.create_subscription(PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
