@@ -7,7 +7,8 @@ publishes each robot's pose, which its emulated wheels produced, as ``/agent_<i>
 
 Parameters: ``scenario_file`` (str), ``devices_dir`` (str: where the links to the ptys are made),
 ``generation`` (``epuck1``/``epuck2``), ``latency`` (s, per reply, default 0.002),
-``drop_probability`` (0).
+``drop_probability`` (0), ``seed`` (int, -1: the scenario's initial-pose seed), ``pose_prefix``
+('' or ``/sim/truth``: publish the true poses there, for a rendered camera and the vision node).
 """
 
 from __future__ import annotations
@@ -17,12 +18,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from epuck_bridge.emulator import PtyRobot
 from epuck_bridge.kinematics import EpuckGeometry
+from epuck_bridge.proximity import readings_from_discs
 from iocs_agent import names, qos
 from iocs_agent.conversions import pose_to_msg
 from iocs_agent.scenario import load_scenario
@@ -46,17 +49,25 @@ class EmulatedRobotsNode(Node):
         self.declare_parameter('generation', 'epuck1', d(description='epuck1 or epuck2'))
         self.declare_parameter('latency', 0.002, d(description='reply latency [s]'))
         self.declare_parameter('drop_probability', 0.0, d(description='chance that a byte from the host is lost'))
+        self.declare_parameter('seed', -1, d(description="initial-pose seed; -1 keeps the scenario's"))
+        self.declare_parameter('pose_prefix', '', d(description='/sim/truth: publish the true poses there (camera '
+                                                                'loop)'))
         path = str(self.get_parameter('scenario_file').value)
         if not path:
             raise ValueError('parameter scenario_file is not set')
         self.scenario = sc = load_scenario(path)
         generation = str(self.get_parameter('generation').value)
-        geometry = EpuckGeometry(axle_length=sc.robot.axle_length,
-                                 max_steps_per_second=1000 if generation == 'epuck1' else 1100)
-        poses = sc.initial.draw(sc.num_agents, min_separation=2.0 * sc.body_radius)
+        geometry = EpuckGeometry.of(generation, axle_length=sc.robot.axle_length)
+        seed = int(self.get_parameter('seed').value)
+        poses = sc.initial.draw(sc.num_agents, seed=None if seed < 0 else seed, min_separation=2.0 * sc.body_radius)
         self.robots = [PtyRobot(generation, float(self.get_parameter('latency').value),
                                 float(self.get_parameter('drop_probability').value), tuple(pose), geometry, seed=i)
                        for i, pose in enumerate(poses)]
+        radius = sc.body_radius
+        for i, robot in enumerate(self.robots):  # its IR sensors see the other robots' bodies
+            others = [r for k, r in enumerate(self.robots) if k != i]
+            robot.set_proximity(lambda robot=robot, others=others: readings_from_discs(
+                robot.pose(), np.array([[*o.pose()[:2], radius] for o in others]).reshape(-1, 3)))
         devices_dir = str(self.get_parameter('devices_dir').value)
         if devices_dir:
             Path(devices_dir).mkdir(parents=True, exist_ok=True)
@@ -67,7 +78,8 @@ class EmulatedRobotsNode(Node):
                 os.symlink(robot.device, partial)
                 os.replace(partial, link)  # appears whole: a bridge waiting for it opens it at once
         pub_qos = qos.publisher_qos('free')
-        self.pose_pubs = [self.create_publisher(PoseStamped, names.pose_topic(i), pub_qos)
+        prefix = str(self.get_parameter('pose_prefix').value)
+        self.pose_pubs = [self.create_publisher(PoseStamped, prefix + names.pose_topic(i), pub_qos)
                           for i in range(sc.num_agents)]
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS)
         self.started = False

@@ -34,7 +34,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import command_to_msg, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
+from iocs_agent.conversions import command_to_msg, is_lost, msg_to_formation, msg_to_pose, stamp_to_ns, state_to_msg
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
@@ -42,7 +42,8 @@ from iocs_agent.spin import NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
-NEIGHBOUR_DEPTH = 5  # free-running: neighbour messages queued per topic (0.1 s at 50 Hz; a late process lags by at most that)
+# Free-running: neighbour messages queued per topic (0.1 s at 50 Hz; a late process lags by at most that).
+NEIGHBOUR_DEPTH = 5
 # Poses farther outside the arena than this many arena sizes are refused as absurd: the paper's faithful
 # eq. 21 sends point robots several metres out, a broken or hostile source sends 1e6 m.
 PLAUSIBLE_MARGIN = 10.0
@@ -191,7 +192,12 @@ class AgentNode(Node):
             return
         now = self.get_clock().now().nanoseconds
         try:
-            out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg), now_ns=now)
+            if is_lost(msg):
+                if self.mode != 'lockstep':
+                    return  # free-running: a robot without poses stops by staleness
+                out = self.core.on_lost(agent, stamp_to_ns(msg.header.stamp))
+            else:
+                out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg), now_ns=now)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
             return

@@ -3,9 +3,10 @@
     iocs run SCENARIO [--mode free] [--set control.iocs=false] [--seed 3] [--output runs]
     iocs check SCENARIO        validate a scenario and print it in SI units
     iocs reproduce [--quick]   the paper's experiments: report.md, report.json, figures
-    iocs analyze BAG           metrics, figures and an animation of a recorded run
+    iocs analyze BAG...        metrics, figures and an animation of each recorded run
     iocs compare BAG BAG...    runs side by side, CMAE against the first
-    iocs replay BAG            republish a recording with its timing (--rate, --start, --loop, --topics)
+    iocs replay BAG            republish a recording with its timing (--rate, --start, --loop, --topics,
+                               --wait-for TOPIC: first wait until TOPIC has a subscriber)
     iocs view                  live view of a running system (web page on 127.0.0.1:8765, RViz markers)
     iocs host --agents 2,3 --domain-id D --interface IF
                                run some agents of a run started elsewhere with --remote-agents (docs/network.md)
@@ -21,6 +22,7 @@ import difflib
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
@@ -36,7 +38,11 @@ def resolve_scenario(name: str) -> Path:
         ScenarioError: neither exists; the message lists the known names and the closest ones.
     """
     path = Path(name)
-    if path.exists():
+    try:
+        exists = path.exists()
+    except OSError as exc:  # e.g. a name longer than the file system allows
+        raise ScenarioError(f'{name[:80]}...: {exc.strerror}') from None
+    if exists:
         return path
     folder = config_dir() / 'scenarios'
     candidate = folder / f'{name}.yaml'
@@ -85,20 +91,49 @@ def parse_remote_agents(values: list[str]) -> dict[int, str]:
     return out
 
 
-def _add_discovery(parser: argparse.ArgumentParser, help_range: str) -> None:
+RUN_DISCOVERY = ('auto', 'simple', 'server')
+HOST_DISCOVERY = ('simple',)
+
+
+def _discovery_mode(modes: tuple[str, ...]) -> Callable[[str], str]:
+    """An argparse type: one of ``modes`` or ``ADDRESS:PORT`` of a discovery server."""
+    from iocs_bringup.rig import is_server_address
+
+    def parse(text: str) -> str:
+        if text in modes or is_server_address(text):
+            return text
+        raise argparse.ArgumentTypeError(f'{text!r}: one of {", ".join(modes)} or ADDRESS:PORT of a discovery server')
+    return parse
+
+
+def _add_discovery(parser: argparse.ArgumentParser, run: bool) -> None:
+    """The discovery flags, the same for ``iocs run`` and ``iocs host`` (docs/network.md): where (range,
+    interface), how (multicast, or a discovery server) and whether shared memory is used."""
     parser.add_argument('--discovery-range', default=os.environ.get('IOCS_DISCOVERY_RANGE', 'LOCALHOST'),
-                        choices=('LOCALHOST', 'SUBNET', 'OFF', 'SYSTEM_DEFAULT'), help=help_range)
+                        choices=('LOCALHOST', 'SUBNET', 'OFF', 'SYSTEM_DEFAULT'),
+                        help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST: this machine only)')
     parser.add_argument('--interface', default='', metavar='IF',
                         help='DDS discovery and data on this network interface only (UDP; implies SUBNET there)')
-    parser.add_argument('--discovery-server', default='', metavar='ADDRESS:PORT',
-                        help='find the other processes through a Fast DDS discovery server (no multicast)')
+    if run:
+        parser.add_argument('--discovery', type=_discovery_mode(RUN_DISCOVERY), default='auto',
+                            metavar='auto|simple|server|ADDRESS:PORT',
+                            help='how participants find each other. auto (default): multicast (simple), or a '
+                                 'discovery server of the run when LOCALHOST discovery would have more than 32 '
+                                 'processes; simple: never a server; server: always one, on --interface IF if '
+                                 'given (other machines then use --discovery ADDRESS:PORT), else on 127.0.0.1; '
+                                 'ADDRESS:PORT: the discovery server someone else runs (docs/network.md)')
+    else:
+        parser.add_argument('--discovery', type=_discovery_mode(HOST_DISCOVERY), default='simple',
+                            metavar='simple|ADDRESS:PORT',
+                            help="simple (default): multicast; ADDRESS:PORT: the run's discovery server (the one "
+                                 '`iocs run --discovery server --interface IF` prints, or your own)')
     parser.add_argument('--udp-only', action='store_true',
                         help='no shared memory between local processes (every message a UDP packet)')
 
 
 def _discovery(args: argparse.Namespace) -> dict[str, object]:
-    return {'discovery_range': args.discovery_range, 'interface': args.interface,
-            'discovery_server': args.discovery_server, 'udp_only': args.udp_only}
+    return {'discovery_range': args.discovery_range, 'interface': args.interface, 'discovery': args.discovery,
+            'udp_only': args.udp_only}
 
 
 def _host(args: argparse.Namespace) -> int:
@@ -107,7 +142,8 @@ def _host(args: argparse.Namespace) -> int:
 
     options = HostOptions(
         agents=parse_agent_list(args.agents), domain_id=args.domain_id,
-        discovery=Discovery(args.discovery_range, args.interface, args.discovery_server, args.udp_only),
+        discovery=Discovery(args.discovery_range, args.interface, '' if args.discovery == 'simple' else args.discovery,
+                            args.udp_only),
         name=args.name, scenario_file=resolve_scenario(args.scenario) if args.scenario else None,
         hardware=args.hardware, camera=args.camera, camera_file=args.camera_file, hardware_file=args.hardware_file,
         output_dir=Path(args.output), once=args.once, restart=args.restart, wait_timeout=args.wait_timeout,
@@ -124,20 +160,30 @@ def _verdict(result: RunResult) -> str:
 
 
 def format_summary(result: RunResult) -> str:
-    """The human-readable summary of a run."""
+    """The human-readable summary of a run; every tick says what it is counted from."""
+    from iocs_bringup.analysis import tick_phrase
+
     mpp = result.metres_per_pixel
+    converged = '-'
+    if result.converged and result.at_convergence:
+        # The tracker counts convergence from the last phase's start; its snapshot's tick is the run's.
+        converged = tick_phrase(result.converged_tick, result.at_convergence['tick'] - result.converged_tick)
     lines = [
         f'scenario      {result.scenario} ({result.mode})',
         f'result        {_verdict(result)} ({result.reason})',
-        f'converged at  {"tick " + str(result.converged_tick) if result.converged else "-"}'
-        + (f'  (phases: {result.phase_ticks})' if len(result.phase_ticks) > 1 else ''),
-        f'ticks run     {result.ticks} in {result.wall_time:.1f} s wall',
+        f'converged at  {converged}',
+    ]
+    if len(result.phase_ticks) > 1:
+        lines.append('in the box    ' + ', '.join(f'phase {k} {t} ticks after its start'
+                                                   for k, t in sorted(result.phase_ticks.items())))
+    lines += [
+        f'last tick     {result.ticks} of the run, after {result.wall_time:.1f} s wall',
         f'max excursion {result.max_excursion_m:.3f} m outside the arena',
     ]
     snap = result.at_convergence or result.final
     if snap:
         label = 'at convergence' if result.at_convergence else 'at the last tick'
-        lines.append(f'errors {label} (tick {snap["tick"]}):')
+        lines.append(f'errors {label} (tick {snap["tick"]} of the run):')
         lines.append('  agent   position [m]   [px]    heading [rad]')
         for i, (p, h) in enumerate(zip(snap['position_error_m'], snap['heading_error_rad'], strict=True)):
             lines.append(f'  {i:5d}   {p:12.4f}   {float(m_to_px(p, mpp)):6.2f}    {h:+.4f}')
@@ -161,27 +207,52 @@ def _describe(scenario: Scenario) -> str:
     }, indent=2, default=str)
 
 
-def _analyze(args: argparse.Namespace) -> int:
-    from iocs_bringup.analysis import analyze, summary_markdown, write_json
+def bag_of(path: str | Path) -> Path:
+    """A bag directory or .mcap file as given, or the ``bag/`` of a run directory."""
+    path = Path(path)
+    return path / 'bag' if (path / 'bag').is_dir() else path
+
+
+def _analyze_one(bag: Path, out: Path, animate: bool) -> None:
+    from iocs_bringup.analysis import analyze, summary_markdown, tick_phrase, write_json
     from iocs_bringup.bagread import extract_run, read_bag
     from iocs_bringup.plots import animation, figures
 
-    bag = Path(args.bag)
-    out = Path(args.output) if args.output else (bag if bag.is_dir() else bag.parent).parent / 'analysis'
-    out.mkdir(parents=True, exist_ok=True)
     result = analyze(extract_run(read_bag(bag)))
+    out.mkdir(parents=True, exist_ok=True)
     write_json(out / 'summary.json', result.summary)
     (out / 'summary.md').write_text(summary_markdown(result))
     names = figures(result, out)
-    if not args.no_animation:
+    if animate:
         names.append(animation(result, out / 'animation.gif').name)
     s = result.summary
     if s['note']:
         print(s['note'])
-    verdict = f'converged at tick {s["converged_tick"]}' if s['converged'] else 'not converged'
+    verdict = ('converged at ' + tick_phrase(s['converged_tick'], s['last_phase_start_tick']) if s['converged']
+               else 'not converged')
     print(f'{s["scenario"] or bag}: {verdict} ({s["ticks_recorded"]} ticks recorded)')
     print(f'wrote {out}/summary.md, summary.json, ' + ', '.join(names))
-    return 0
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from iocs_bringup.bag import BagError
+
+    bags = [bag_of(b) for b in args.bags]
+    if args.output and len(bags) > 1:
+        print('iocs: --output takes one bag; with several, each goes to its own <run dir>/analysis',
+              file=sys.stderr)
+        return EXIT_ERROR
+    failed = 0
+    for bag in bags:
+        out = Path(args.output) if args.output else (bag if bag.is_dir() else bag.parent).parent / 'analysis'
+        try:
+            _analyze_one(bag, out, not args.no_animation)
+        except (BagError, ValueError) as exc:
+            print(f'iocs: {bag}: {exc}', file=sys.stderr)
+            failed += 1
+    if len(bags) > 1:
+        print(f'analysed {len(bags) - failed} of {len(bags)} bags')
+    return EXIT_ERROR if failed else 0
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -190,7 +261,7 @@ def _compare(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
-    result = compare([analyze(extract_run(read_bag(b))) for b in args.bags])
+    result = compare([analyze(extract_run(read_bag(bag_of(b)))) for b in args.bags])
     write_json(out / 'compare.json', result)
     text = compare_markdown(result)
     (out / 'compare.md').write_text(text)
@@ -206,9 +277,11 @@ def _replay(args: argparse.Namespace) -> int:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     ros = ['--ros-args', '-p', f'bag:={args.bag}', '-p', f'rate:={args.rate}', '-p', f'start_offset:={args.start}',
            '-p', f'loop:={str(args.loop).lower()}', '-p', f'clock:={str(not args.no_clock).lower()}',
-           '-p', f'delay:={args.delay}']
+           '-p', f'delay:={args.delay}', '-p', f'wait_timeout:={args.wait_timeout}']
     if args.topics:
         ros += ['-p', 'topics:=[' + ','.join(args.topics) + ']']
+    if args.wait_for is not None:
+        ros += ['-p', 'wait_for:=[' + ','.join(f"'{t}'" for t in args.wait_for or ['*']) + ']']  # YAML: quote *
     return replay.main(ros)
 
 
@@ -223,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     p_run.add_argument('--seed', type=int, help='initial-pose seed (default: the scenario\'s)')
     p_run.add_argument('--output', default='runs', help='where run directories go (default: runs)')
     p_run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: from the pid)')
-    _add_discovery(p_run, 'ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)')
+    _add_discovery(p_run, run=True)
     p_run.add_argument('--remote-agents', action='append', default=[], metavar='[HOST:]AGENTS',
                        help='agents that `iocs host` runs on another machine, e.g. pi-a:1,2 (repeatable)')
     p_run.add_argument('--remote-timeout', type=float, default=120.0,
@@ -242,10 +315,13 @@ def main(argv: list[str] | None = None) -> int:
                                              'no vision node, poses from your own camera node)')
     p_run.add_argument('--view', action='store_true', help='live view: a web page on 127.0.0.1 and RViz markers')
     p_run.add_argument('--view-port', type=int, default=8765, help='port of the live view (default 8765)')
+    p_run.add_argument('--pack', type=int, default=1, metavar='K',
+                       help='K agents per process, each still its own node (default 1: one process per agent; '
+                            'remote agents are not packed)')
     p_host = sub.add_parser('host', help='run some agents of a run that `iocs run --remote-agents` started elsewhere')
     p_host.add_argument('--agents', required=True, help='the agents to run here, e.g. 1,2')
     p_host.add_argument('--domain-id', type=int, required=True, help="the run's ROS_DOMAIN_ID")
-    _add_discovery(p_host, 'ROS_AUTOMATIC_DISCOVERY_RANGE (LOCALHOST only finds runs on this machine)')
+    _add_discovery(p_host, run=False)
     p_host.add_argument('--name', default='', help="this host's name in logs (default: the host name)")
     p_host.add_argument('--scenario', help="use this scenario file instead of the run's /iocs/scenario")
     p_host.add_argument('--hardware', choices=('sim', 'emulated', 'epuck'), default='sim',
@@ -267,12 +343,13 @@ def main(argv: list[str] | None = None) -> int:
     p_rep.add_argument('--quick', action='store_true', help='small sizes (seconds), for tests and a first look')
     p_rep.add_argument('--workers', type=int, default=2, help='processes for the lambda sweep (default 2)')
     p_rep.add_argument('--rounds-c', type=int, help='rounds per N and lambda in the sweep (default 1000)')
-    p_an = sub.add_parser('analyze', help='metrics, figures and an animation of a recorded run')
-    p_an.add_argument('bag', help='bag directory (or its .mcap file)')
-    p_an.add_argument('--output', help='where to write (default: <run dir>/analysis)')
+    p_an = sub.add_parser('analyze', help='metrics, figures and an animation of recorded runs')
+    p_an.add_argument('bags', nargs='+', metavar='BAG',
+                      help='bag directories (or .mcap files, or run directories); each is analysed on its own')
+    p_an.add_argument('--output', help='where to write, with one bag (default: <run dir>/analysis of each bag)')
     p_an.add_argument('--no-animation', action='store_true', help='skip the GIF')
     p_cmp = sub.add_parser('compare', help='metrics of several runs side by side, CMAE against the first')
-    p_cmp.add_argument('bags', nargs='+')
+    p_cmp.add_argument('bags', nargs='+', metavar='BAG', help='bag directories (or .mcap files, or run directories)')
     p_cmp.add_argument('--output', default='compare', help='where to write (default: compare)')
     p_rp = sub.add_parser('replay', help='republish a recorded run into ROS with its timing')
     p_rp.add_argument('bag')
@@ -281,7 +358,13 @@ def main(argv: list[str] | None = None) -> int:
     p_rp.add_argument('--loop', action='store_true')
     p_rp.add_argument('--topics', nargs='+', default=[], help='only these topics')
     p_rp.add_argument('--no-clock', action='store_true', help='do not publish /clock')
-    p_rp.add_argument('--delay', type=float, default=0.5, help='seconds before playing (default 0.5)')
+    p_rp.add_argument('--wait-for', nargs='*', metavar='TOPIC',
+                      help='before the first message, wait until each TOPIC (default: every played topic) has a '
+                           'matched subscriber')
+    p_rp.add_argument('--wait-timeout', type=float, default=60.0,
+                      help='seconds --wait-for waits before giving up with exit code 2 (default 60; 0: for ever)')
+    p_rp.add_argument('--delay', type=float, default=0.5,
+                      help='seconds before playing, after --wait-for (default 0.5)')
     p_rp.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: the environment\'s)')
     p_check = sub.add_parser('check', help='validate a scenario and print it in SI units')
     p_check.add_argument('scenario')
@@ -327,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
                      view_port=args.view_port if args.view else None, hardware=args.hardware,
                      hardware_file=args.hardware_file, camera=args.camera, camera_file=args.camera_file,
                      remote_agents=parse_remote_agents(args.remote_agents), remote_timeout=args.remote_timeout,
-                     restart=args.restart, **_discovery(args))
+                     restart=args.restart, pack=args.pack, **_discovery(args))
     except ScenarioError as exc:
         print(f'iocs: invalid scenario: {exc}', file=sys.stderr)
         return EXIT_ERROR

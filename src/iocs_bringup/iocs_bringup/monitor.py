@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import msg_to_formation, msg_to_pose, stamp_to_ns
+from iocs_agent.conversions import is_lost, msg_to_formation, msg_to_pose, stamp_to_ns
 from iocs_agent.runtime import tick_of_stamp
 from iocs_bringup.tracker import ConvergenceTracker
 from iocs_msgs.msg import FormationGoal
@@ -35,6 +35,7 @@ class MonitorNode(Node):
         self.goal_stamp_ns: int | None = None
         self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last input pose
         self.last_truth_time: float | None = None
+        self.received = 0  # true poses handled so far
         self.first_input_time: float | None = None  # when the pose source was first heard
         truth = list(truth_topics) if truth_topics is not None else [names.pose_topic(i) for i in range(n)]
         if len(truth) != n:
@@ -48,7 +49,8 @@ class MonitorNode(Node):
                                      event_callbacks=events)
         for i in range(n):
             if names.pose_topic(i) != truth[i]:
-                self.create_subscription(PoseStamped, names.pose_topic(i), lambda _m, i=i: self._on_input(i),
+                self.create_subscription(PoseStamped, names.pose_topic(i),
+                                         lambda m, i=i: None if is_lost(m) else self._on_input(i),
                                          qos.subscriber_qos('free'), event_callbacks=events)
         self._inputs_are_truth = all(names.pose_topic(i) == truth[i] for i in range(n))
 
@@ -76,6 +78,7 @@ class MonitorNode(Node):
     def _on_truth(self, agent: int, msg: PoseStamped) -> None:
         now = time.monotonic()
         self.last_truth_time = now
+        self.received += 1
         if self._inputs_are_truth:
             self._on_input(agent)
         if self.goal_stamp_ns is None:

@@ -28,7 +28,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any, TextIO
@@ -41,21 +41,35 @@ from std_srvs.srv import Trigger
 
 from iocs_agent import names
 from iocs_agent.graph import PublisherWatch
+from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
+from iocs_agent.spin import make_executor
 from iocs_agent.units import m_to_px
+from iocs_bringup.discovery import LOOPBACK, SUPER_CLIENT_ROLES, DiscoveryError, DiscoveryServer, start_server
 from iocs_bringup.monitor import MonitorNode
 from iocs_bringup.processes import (
     Child,
     Discovery,
     DomainError,
     claim_domain,
+    interface_address,
     node_argv,
     scoped_environment,
     stop_children,
 )
-from iocs_bringup.rig import Backend, ProcessSpec, Rig, RigError, RigOptions, backend_for, config_dir, ros_parameters
+from iocs_bringup.rig import (
+    Backend,
+    ProcessSpec,
+    Rig,
+    RigError,
+    RigOptions,
+    backend_for,
+    config_dir,
+    is_server_address,
+    ros_parameters,
+)
 from iocs_bringup.rig import rig_for as build_rig
-from iocs_bringup.tracker import ConvergenceTracker
+from iocs_bringup.tracker import REORDER_WINDOW, ConvergenceTracker
 
 EXIT_CONVERGED = 0
 EXIT_NOT_CONVERGED = 1
@@ -99,6 +113,7 @@ class RunResult:
     metres_per_pixel: float = 1.0
     run_time: float = 0.0  # s from the start of tick 0 to the end
     cpu_seconds: dict[str, float] = field(default_factory=dict)  # user + system CPU of each child
+    startup_cpu_seconds: dict[str, float] = field(default_factory=dict)  # the same, until tick 0 was started
     events: list[str] = field(default_factory=list)  # what happened on the way (dead-man stops, warnings)
 
     @property
@@ -140,9 +155,10 @@ def run(
     remote_agents: Mapping[int, str] | Sequence[int] = (),
     remote_timeout: float | None = None,
     interface: str = '',
-    discovery_server: str = '',
     udp_only: bool = False,
     restart: bool = False,
+    pack: int = 1,
+    discovery: str = 'auto',
 ) -> RunResult:
     """Run a scenario end to end and return its result.
 
@@ -175,10 +191,16 @@ def run(
             ``{agent: host name}`` (named in the error when they do not show up); they are waited for
             (``remote_timeout`` s, default ``startup_timeout``) and judged like the others.
         interface: discovery and data on this network interface only (implies range SUBNET there).
-        discovery_server: ``ADDRESS:PORT`` of a Fast DDS discovery server instead of multicast discovery.
         udp_only: no shared memory between this machine's processes: every message is a UDP packet.
         restart: an agent process that dies is started again (free-running only), up to
             :data:`MAX_RESTARTS` times; each restart is an entry of ``RunResult.events``.
+        pack: agents per agent process (``iocs_agent.pack``); 1: one process per agent. Remote agents
+            are not packed here.
+        discovery: how the run's participants find each other: ``auto`` (a discovery server of the run
+            when LOCALHOST discovery would have more participants than it matches), ``simple`` (never;
+            such a run is refused), ``server`` (always; on ``interface`` if one is given, else on the
+            loopback), or ``ADDRESS:PORT`` of a discovery server someone else runs; see
+            :mod:`iocs_bringup.discovery` and docs/network.md.
 
     Raises:
         ScenarioError: the scenario is invalid (nothing was started).
@@ -192,10 +214,14 @@ def run(
     if restart and scenario.run.mode != 'free':
         raise ValueError('restarting agents needs a free-running run (run.mode=free): a lock-step agent cannot '
                          'rejoin in the middle of the ticks')
+    transport = Discovery(discovery_range, interface, discovery if is_server_address(discovery) else '', udp_only)
     options = RigOptions(run_dir, record, seed, view_port, _camera_settings(backend, camera_file),
-                         _hardware(backend, hardware_file, scenario.num_agents), tuple(sorted(remote)))
+                         _hardware(backend, hardware_file, scenario.num_agents), tuple(sorted(remote)), pack=pack,
+                         discovery=discovery, discovery_range=transport.effective_range)
     rig = build_rig(scenario, backend, options)
-    discovery = Discovery(discovery_range, interface, discovery_server, udp_only)
+    if rig.discovery == 'server' and remote and not interface:
+        raise ValueError("other machines cannot reach a discovery server of the run on 127.0.0.1: give --interface "
+                         'IF (the server then listens there) or --discovery ADDRESS:PORT')
     try:
         claim = claim_domain(domain_id)
     except DomainError as exc:
@@ -208,7 +234,7 @@ def run(
         params_file.write_text(yaml.safe_dump(ros_parameters(rig, scenario_file, bag_path.resolve() if bag_path
                                                              else None), sort_keys=False))
         execution = _Execution(rig, scenario, run_dir, params_file, claim.domain_id, discovery_range,
-                               progress or _stderr_progress(sys.stderr), stall_timeout, discovery=discovery,
+                               progress or _stderr_progress(sys.stderr), stall_timeout, discovery=transport,
                                remote_hosts=remote, restart=restart,
                                remote_timeout=startup_timeout if remote_timeout is None else remote_timeout)
         if claim.had_participants:
@@ -230,7 +256,7 @@ def _camera_settings(backend: Backend, camera_file: str | Path | None) -> Any:
 
     path = Path(camera_file) if camera_file else config_dir() / 'camera' / backend.camera_file
     settings = load_camera_config(path)
-    if backend.name == 'sim+camera' and settings.source != 'topic':
+    if backend.name.endswith('+camera') and settings.source != 'topic':
         raise CameraConfigError(f'{path}: source: the rendered camera needs source: topic, got {settings.source!r}')
     return settings
 
@@ -293,6 +319,8 @@ class _Execution:
         self.tracker = ConvergenceTracker(scenario.formation, scenario.control, scenario.run.convergence_box,
                                           scenario.run.max_ticks, scenario.arena)
         self._stopped_devices: set[str] = set()
+        self.discovery_server: DiscoveryServer | None = None
+        self.startup_cpu: dict[str, float] = {}
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -303,18 +331,20 @@ class _Execution:
     def execute(self, startup_timeout: float, stop_on_convergence: bool) -> RunResult:
         sc = self.scenario
         context = rclpy.Context()
-        # This process joins the run's graph too (the monitor): same domain and discovery range.
-        with scoped_environment(self._monitor_environment()):
-            rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
         monitor: MonitorNode | None = None
         started = time.monotonic()
         reason = 'error: not started'
         ticking = None
         restore_signals = _raise_on_sigterm()
         try:
-            monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
+            self._start_discovery_server()
+            # This process joins the run's graph too (the monitor): same domain and discovery. Fast DDS
+            # reads ROS_DISCOVERY_SERVER when the context's participant is made, with its first node.
+            with scoped_environment(self._monitor_environment()):
+                rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
+                monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
             self._publishers = PublisherWatch(monitor)
-            executor = rclpy.executors.SingleThreadedExecutor(context=context)
+            executor = make_executor(context=context)
             executor.add_node(monitor)
             self._start_children(startup_timeout)
             self.show(f'{sc.name}: started {len(self.children)} processes ({self.rig.backend}, '
@@ -327,10 +357,11 @@ class _Execution:
             self._wait_for_graph(monitor, executor, startup_timeout)
             self._call_start(monitor, executor)
             ticking = time.monotonic()
+            self.startup_cpu = {child.name: child.cpu_seconds() for _, child in self.children}
             reason = self._watch(monitor, executor, stop_on_convergence)
         except KeyboardInterrupt:
             reason = 'interrupted'
-        except RunError as exc:
+        except (RunError, DiscoveryError) as exc:
             reason = f'error: {exc}'
         finally:
             run_time = time.monotonic() - ticking if ticking is not None else 0.0
@@ -347,16 +378,19 @@ class _Execution:
             if monitor is not None:
                 monitor.destroy_node()
             rclpy.try_shutdown(context=context)
+            if self.discovery_server is not None:
+                self.discovery_server.stop()
             restore_signals()
         t = self.tracker
         return RunResult(
-            scenario=sc.name, mode=sc.run.mode, reason=reason, converged=t.converged_tick is not None,
+            scenario=sc.name, mode=sc.run.mode, reason=reason,
+            converged=t.converged_tick is not None and not reason.startswith(('error', 'stalled')),
             converged_tick=t.converged_tick, ticks=t.last.tick if t.last else 0,
             wall_time=time.monotonic() - started, run_dir=str(self.run_dir), bag_path=None, domain_id=self.domain,
             backend=self.rig.backend, phase_ticks=dict(t.phase_ticks), max_excursion_m=t.max_excursion,
             at_convergence=t.converged.as_dict() if t.converged else None,
             final=t.last.as_dict() if t.last else None, metres_per_pixel=sc.metres_per_pixel,
-            run_time=run_time, cpu_seconds=cpu, events=list(self.events))
+            run_time=run_time, cpu_seconds=cpu, startup_cpu_seconds=dict(self.startup_cpu), events=list(self.events))
 
     def _start_children(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -370,7 +404,9 @@ class _Execution:
             self.children.append((spec, self._spawn(spec, f'{spec.name}.log')))
 
     def _spawn(self, spec: ProcessSpec, log_name: str) -> Child:
-        return Child(spec.name, node_argv(spec.module, self.params_file, spec.namespace), self.env,
+        # A process of several nodes gets no __ns remapping: each of its nodes has its own namespace.
+        namespace = '/' if spec.more_nodes else spec.namespace
+        return Child(spec.name, node_argv(spec.module, self.params_file, namespace, spec.args), self._child_env(spec),
                      self.run_dir / 'logs' / log_name)
 
     def _monitor_environment(self) -> dict[str, str]:
@@ -381,6 +417,23 @@ class _Execution:
         if self.discovery.server:
             env['ROS_SUPER_CLIENT'] = 'TRUE'  # the monitor checks every topic's endpoints, not only its own
         return env
+
+    def _start_discovery_server(self) -> None:
+        """Start the run's discovery server if the rig asks for one (on the run's interface, else the loopback)
+        and make every participant of the run a client of it."""
+        if self.rig.discovery != 'server':
+            return
+        address = interface_address(self.discovery.interface) if self.discovery.interface else LOOPBACK
+        self.discovery_server = start_server(self.domain, self.run_dir, address)
+        self.discovery = replace(self.discovery, server=f'{address}:{self.discovery_server.port}')
+        self.env = self.discovery.environment(self.domain, self.run_dir)
+        self.show(f'{self.scenario.name}: discovery server on {address}:{self.discovery_server.port} '
+                  f'(pid {self.discovery_server.pid}) for {self.rig.participants} participants')
+
+    def _child_env(self, spec: ProcessSpec) -> dict[str, str]:
+        if self.discovery.server and spec.role in SUPER_CLIENT_ROLES:
+            return {**self.env, 'ROS_SUPER_CLIENT': 'TRUE'}
+        return self.env
 
     # -- waiting -----------------------------------------------------------------------------
 
@@ -433,10 +486,12 @@ class _Execution:
         return f'remote agents did not appear in the graph after {self.remote_timeout:.0f} s: ' + '; '.join(parts)
 
     def _discovery_flags(self) -> str:
+        """The discovery flags ``iocs host`` needs to find this run."""
         d = self.discovery
+        flags = ['--interface IF' if d.interface else f'--discovery-range {d.effective_range}']
         if d.server:
-            return f'--discovery-server {d.server}'
-        return '--interface IF' if d.interface else f'--discovery-range {d.effective_range}'
+            flags.append(f'--discovery {d.server}')
+        return ' '.join(flags)
 
     def _watch_remote(self, monitor: MonitorNode) -> None:
         """An event when a remote agent leaves the graph (its host stopped, or a partition longer than the
@@ -491,6 +546,8 @@ class _Execution:
                 self._check_publishers()  # a stranger's poses must never make a run "converge"
                 self.show(self._progress_line(time.monotonic() - t0, []))
                 return 'converged' if stop_on_convergence and tracker.converged_tick is not None else 'max_ticks'
+            if self._past_the_end(monitor):
+                return 'max_ticks'
             self._check_children()
             now = time.monotonic()
             tick = tracker.last.tick if tracker.last else -1
@@ -503,6 +560,12 @@ class _Execution:
                 if self.rig.remote:
                     self._watch_remote(monitor)
                 stalled = self._stall(monitor, now, t0, last_tick, last_tick_time)
+                if stalled:  # this loop may have been paused itself: judge again on what has arrived meanwhile
+                    self._drain(monitor, executor)
+                    tick = tracker.last.tick if tracker.last else -1
+                    if tick != last_tick:
+                        last_tick, last_tick_time = tick, time.monotonic()
+                    stalled = self._stall(monitor, time.monotonic(), t0, last_tick, last_tick_time)
                 if stalled:
                     self.show(f'{sc.name}: {stalled}')
                     return f'stalled: {stalled}'
@@ -512,26 +575,48 @@ class _Execution:
                 self.show(self._progress_line(now - t0, monitor.silent_agents(now, since=t0)))
                 next_report = now + 1.0
 
+    @staticmethod
+    def _drain(monitor: MonitorNode, executor: Any, budget: float = 2.0) -> None:
+        """Handle the messages already waiting (up to ``budget`` s), so that a pause of this process
+        is not taken for a pause of the robots."""
+        end = time.monotonic() + budget
+        while time.monotonic() < end:
+            before = monitor.received
+            for _ in range(50):
+                executor.spin_once(timeout_sec=0.0)
+            if monitor.received == before:
+                return
+
+    def _past_the_end(self, monitor: MonitorNode) -> bool:
+        """Free-running: the wall clock is past the last tick (and the late poses' window): even when the
+        poses of the last ticks were lost on the way, the run is over."""
+        if self.scenario.run.mode == 'lockstep' or monitor.goal_stamp_ns is None:
+            return False
+        tick = tick_of_stamp(monitor.get_clock().now().nanoseconds, monitor.goal_stamp_ns, self.scenario.control.dt)
+        return tick > self.tracker.last_start + self.tracker.max_ticks + REORDER_WINDOW
+
     def _stall(self, monitor: MonitorNode, now: float, t0: float, last_tick: int, last_tick_time: float) -> str:
         """Why nothing moves any more ('' while the run is alive)."""
         limit = self.stall_timeout
+        source = 'the camera (vision node)' if self.rig.camera else 'the pose source'
+        heard = monitor.first_input_time
+        silent = [] if heard is None else monitor.silent_agents(now, since=heard, after=limit)
+        if silent and self.rig.camera:  # in lock-step too: lost robots stop, the ticks go on
+            return (f'agent(s) {", ".join(map(str, silent))} had no pose for {limit:.0f} s: out of the camera\'s view '
+                    'or their markers not found (see /vision/diagnostics)')
         if self.scenario.run.mode == 'lockstep':
             if now - last_tick_time <= limit:
                 return ''
             return (f'no tick for {limit:.0f} s in lock-step (last complete tick {last_tick}): an agent or the '
                     'simulator stopped answering (see logs/)')
-        source = 'the camera (vision node)' if self.rig.camera else 'the pose source'
-        if monitor.first_input_time is None:
+        if heard is None:
             if now - t0 <= 3 * limit:  # a process that starts slowly on a loaded machine
                 return ''
             return f'no pose of any robot for {now - t0:.0f} s since the start: is {source} working?'
-        silent = monitor.silent_agents(now, since=monitor.first_input_time, after=limit)
-        if silent and self.rig.camera:
-            return (f'agent(s) {", ".join(map(str, silent))} had no pose for {limit:.0f} s: out of the camera\'s view '
-                    'or their markers not found (see /vision/diagnostics)')
         if silent:
             return f'no pose of agent(s) {", ".join(map(str, silent))} for {limit:.0f} s from {source}'
-        if now - last_tick_time > limit:
+        # The first complete tick may take a while after the first pose on a loaded machine.
+        if now - max(last_tick_time, heard) > (limit if last_tick >= 0 else 3 * limit):
             return f'no complete tick for {limit:.0f} s (last {last_tick}): some robot\'s true pose stopped arriving'
         return ''
 

@@ -2,12 +2,14 @@
 
 A *backend* says what stands in for the camera and the robots (see :data:`BACKENDS`):
 
-===============  ==========================================================================
-``sim``          the kinematic simulator publishes ideal poses (the paper's setting)
-``sim+camera``   the simulator's true poses -> rendered camera -> vision node -> agents
-``emulated``     e-puck emulators on ptys (their own camera) + one bridge per robot
-``epuck``        real e-pucks (hardware file) + the vision node on a real camera
-===============  ==========================================================================
+==================  =======================================================================
+``sim``             the kinematic simulator publishes ideal poses (the paper's setting)
+``sim+camera``      the simulator's true poses -> rendered camera -> vision node -> agents
+``emulated``        e-puck emulators on ptys (their own ideal camera) + one bridge per robot
+``emulated+camera`` the emulators' true poses -> rendered camera -> vision node -> agents ->
+                    bridges -> ptys: the whole hardware path, emulated
+``epuck``           real e-pucks (hardware file) + the vision node on a real camera
+==================  =======================================================================
 
 :func:`rig_for` turns a scenario and a backend into a :class:`Rig`: one :class:`ProcessSpec` per
 process (module, node name, namespace, ROS parameters), the topics to record, which node must
@@ -20,22 +22,29 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from iocs_agent import names
 from iocs_agent.names import full_node_name
-from iocs_agent.scenario import Scenario
+from iocs_agent.scenario import SHIPPED_CONFIG, Scenario
 
 # LOCALHOST discovery of the Fast DDS in the wheels matches at most this many participants.
 LOCALHOST_PARTICIPANT_LIMIT = 32
+# How a run's participants find each other (RigOptions.discovery, ``iocs run --discovery``):
+# ``simple``: Fast DDS's own (ROS_AUTOMATIC_DISCOVERY_RANGE), with LOCALHOST at most LOCALHOST_PARTICIPANT_LIMIT;
+# ``server``: a Fast DDS discovery server of the run (iocs_bringup.discovery), on the loopback, or on the
+#     run's ``--interface`` (where other machines' ``iocs host --discovery ADDRESS:PORT`` reach it);
+# ``auto``: ``server`` when the run has more participants than LOCALHOST ``simple`` matches, else ``simple``.
+# ``iocs run --discovery ADDRESS:PORT`` names someone else's server instead (multi-host runs, docs/network.md).
+DISCOVERY_MODES = ('auto', 'simple', 'server')
 
 
 def config_dir() -> Path:
-    """``$IOCS_CONFIG_DIR``, else the repository's ``config/`` (this file is src/iocs_bringup/iocs_bringup/)."""
+    """``$IOCS_CONFIG_DIR``, else the repository's ``config/`` (:data:`iocs_agent.scenario.SHIPPED_CONFIG`)."""
     env = os.environ.get('IOCS_CONFIG_DIR')
-    return Path(env) if env else Path(__file__).resolve().parents[3] / 'config'
+    return Path(env) if env else SHIPPED_CONFIG
 
 
 class RigError(ValueError):
@@ -43,8 +52,21 @@ class RigError(ValueError):
 
 
 @dataclass(frozen=True)
+class NodeSpec:
+    """One ROS node of a process: its name, namespace and ROS parameters."""
+
+    node: str
+    namespace: str = '/'
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def full_name(self) -> str:
+        return full_node_name(self.node, self.namespace)
+
+
+@dataclass(frozen=True)
 class ProcessSpec:
-    """One child process of a run, running one ROS node.
+    """One child process of a run, running one ROS node (or several: ``more_nodes``).
 
     Attributes:
         name: the process's name in logs and messages (``sim``, ``agent_2``, ``bridge_0``...).
@@ -56,6 +78,9 @@ class ProcessSpec:
         role: what the process is for: ``agent``, ``pose_source``, ``referee``, ``recorder``, ``bridge``,
             ``camera``, ``vision`` or ``view``.
         device: the robot device a bridge drives (for the dead-man stop when the bridge dies).
+        more_nodes: further nodes of the same process (packed agents, :mod:`iocs_agent.pack`); a
+            process with several nodes gets no ``__ns`` remapping (each node has its namespace).
+        args: the module's own arguments, before ``--ros-args`` (e.g. ``--agents 0,1``).
     """
 
     name: str
@@ -66,11 +91,18 @@ class ProcessSpec:
     start_after: tuple[Path, ...] = ()
     role: str = ''
     device: str = ''
+    more_nodes: tuple[NodeSpec, ...] = ()
+    args: tuple[str, ...] = ()
 
     @property
     def full_name(self) -> str:
-        """The node's fully qualified name (``/agent_0/iocs_agent``, ``/iocs_sim``)."""
+        """The (first) node's fully qualified name (``/agent_0/iocs_agent``, ``/iocs_sim``)."""
         return full_node_name(self.node, self.namespace)
+
+    @property
+    def nodes(self) -> tuple[NodeSpec, ...]:
+        """Every node of the process, the first one first."""
+        return (NodeSpec(self.node, self.namespace, self.parameters), *self.more_nodes)
 
 
 @dataclass(frozen=True)
@@ -86,6 +118,8 @@ class Rig:
             or the emulator's truth where one exists, else the pose source's), judged by the monitor.
         camera: a vision node measures the poses (progress hints name the camera when poses stop).
         remote: nodes of the run that another machine starts (``iocs host``): waited for, not started.
+        discovery: ``simple``, ``server`` (the run starts a discovery server) or ``external`` (someone
+            else's server, ``ADDRESS:PORT``); see DISCOVERY_MODES.
     """
 
     backend: str
@@ -95,10 +129,11 @@ class Rig:
     truth_topics: tuple[str, ...]
     camera: bool = False
     remote: tuple[ProcessSpec, ...] = ()
+    discovery: str = 'simple'
 
     def expected_nodes(self) -> set[tuple[str, str]]:
-        """(node, namespace) of every node the run waits for, started here or on another machine."""
-        return {(p.node, p.namespace) for p in (*self.processes, *self.remote)}
+        """(node, namespace) of every node the run waits for, started here (packed ones too) or on another machine."""
+        return {(n.node, n.namespace) for p in (*self.processes, *self.remote) for n in p.nodes}
 
     @property
     def participants(self) -> int:
@@ -121,6 +156,12 @@ class RigOptions:
         camera: the vision node's settings (``iocs_vision.config.CameraConfig``), or None.
         hardware: the robots of the ``epuck`` backend (``epuck_bridge.config.Hardware``), or None.
         remote_agents: agents that another machine runs (``iocs host``): expected, not started here.
+        emulated_generation: the e-puck generation the ``emulated`` backends emulate (``epuck1``/``epuck2``).
+        pack: agents per agent process (1: one process each; K: ``iocs_agent.pack`` processes of K); remote
+            agents are never packed here (their host starts them).
+        discovery: one of DISCOVERY_MODES, or ``ADDRESS:PORT`` of a discovery server the run uses.
+        discovery_range: the run's effective ``ROS_AUTOMATIC_DISCOVERY_RANGE``: only LOCALHOST is limited to
+            LOCALHOST_PARTICIPANT_LIMIT participants (``auto`` then starts a server).
     """
 
     run_dir: Path
@@ -130,6 +171,10 @@ class RigOptions:
     camera: Any = None
     hardware: Any = None
     remote_agents: tuple[int, ...] = ()
+    emulated_generation: str = 'epuck1'
+    pack: int = 1
+    discovery: str = 'auto'
+    discovery_range: str = 'LOCALHOST'
 
 
 @dataclass(frozen=True)
@@ -182,6 +227,14 @@ class _Builder:
             self.publishers.setdefault(topic, set()).add(spec.full_name)
         return spec
 
+    def add_packed(self, spec: ProcessSpec, publishes: Mapping[str, tuple[str, ...]]) -> ProcessSpec:
+        """A process of several nodes; ``publishes``: full node name -> the topics it publishes."""
+        self.processes.append(spec)
+        for node, topics in publishes.items():
+            for topic in topics:
+                self.publishers.setdefault(topic, set()).add(node)
+        return spec
+
     def seed_parameters(self) -> dict[str, Any]:
         return {} if self.options.seed is None else {'seed': int(self.options.seed)}
 
@@ -205,6 +258,12 @@ def _build_sim_camera(b: _Builder) -> None:
     b.add(ProcessSpec('sim', 'iocs_sim.node', names.SIM_NODE,
                       parameters={**b.seed_parameters(), 'pose_prefix': names.TRUTH_PREFIX}, role='pose_source'),
           publishes=(*truth, names.CLOCK_TOPIC))
+    _add_rendered_camera(b)
+
+
+def _add_rendered_camera(b: _Builder) -> None:
+    """A rendered camera of the true poses, and the vision node that measures them for the agents."""
+    truth = tuple(names.truth_topic(i) for i in range(b.n))
     b.add(ProcessSpec('camera', 'iocs_vision.camera', names.CAMERA_NODE,
                       parameters=b.options.camera.camera_parameters(), role='camera'),
           publishes=(names.CAMERA_IMAGE,))
@@ -232,14 +291,21 @@ def _add_bridges(b: _Builder, devices: Mapping[int, str], parameters: Mapping[st
         b.record[names.odom_topic(i)] = 'nav_msgs/msg/Odometry'
 
 
-def _build_emulated(b: _Builder) -> None:
+def _build_emulated(b: _Builder, camera: bool = False) -> None:
     from epuck_bridge.emulated import device_link
 
     devices_dir = (b.options.run_dir / 'devices').resolve()
-    b.add(ProcessSpec('robots', 'epuck_bridge.emulated', names.EMULATED_ROBOTS_NODE,
-                      parameters={'devices_dir': str(devices_dir)}, role='pose_source'),
-          publishes=_pose_topics(b.n))
-    _add_bridges(b, {i: str(device_link(devices_dir, i)) for i in range(b.n)}, {'command_rate': 50.0}, True)
+    generation = b.options.emulated_generation
+    parameters = {'devices_dir': str(devices_dir), 'generation': generation, **b.seed_parameters()}
+    if camera:
+        parameters['pose_prefix'] = names.TRUTH_PREFIX
+    b.add(ProcessSpec('robots', 'epuck_bridge.emulated', names.EMULATED_ROBOTS_NODE, parameters=parameters,
+                      role='pose_source'),
+          publishes=tuple(names.truth_topic(i) for i in range(b.n)) if camera else _pose_topics(b.n))
+    if camera:
+        _add_rendered_camera(b)
+    _add_bridges(b, {i: str(device_link(devices_dir, i)) for i in range(b.n)},
+                 {'command_rate': 50.0, 'generation': generation}, True)
 
 
 def _build_epuck(b: _Builder) -> None:
@@ -247,8 +313,8 @@ def _build_epuck(b: _Builder) -> None:
     if hw is None:
         raise RigError('the epuck backend needs a hardware file (the robots and their devices)')
     devices = {r.agent: r.device for r in hw.robots}
-    _add_bridges(b, devices, {'command_rate': hw.command_rate, 'watchdog': hw.watchdog,
-                              'max_steps_per_second': hw.max_steps_per_second}, False)
+    _add_bridges(b, devices, {'command_rate': hw.command_rate, 'watchdog': hw.watchdog, 'generation': hw.generation},
+                 False)
     if b.options.camera is not None:
         _add_vision(b)
     else:
@@ -257,11 +323,14 @@ def _build_epuck(b: _Builder) -> None:
 
 BACKENDS: dict[str, Backend] = {
     'sim': Backend('sim', 'the kinematic simulator publishes ideal poses', (), '', _build_sim),
-    'sim+camera': Backend('sim+camera', 'simulator -> rendered camera -> vision node -> agents (free-running)',
-                          ('run.mode=free', 'run.sim_collisions=true'), 'rendered.yaml', _build_sim_camera,
-                          needs_camera=True),
+    'sim+camera': Backend('sim+camera', 'simulator -> rendered camera -> vision node -> agents (lock-step or '
+                          'free-running, as the scenario says)', ('run.sim_collisions=true',), 'rendered.yaml',
+                          _build_sim_camera, needs_camera=True),
     'emulated': Backend('emulated', 'e-puck emulators on ptys and one bridge per robot (free-running)',
                         ('run.mode=free',), '', _build_emulated),
+    'emulated+camera': Backend('emulated+camera', 'e-puck emulators -> rendered camera -> vision node -> agents -> '
+                               'bridges -> ptys (free-running)', ('run.mode=free',), 'rendered.yaml',
+                               lambda b: _build_emulated(b, camera=True), needs_camera=True),
     'epuck': Backend('epuck', 'real e-pucks from the hardware file, poses from the vision node (free-running)',
                      ('run.mode=free',), 'webcam.yaml', _build_epuck),
 }
@@ -294,15 +363,7 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         b.add(ProcessSpec('view', 'iocs_bringup.live', names.VIEW_NODE, parameters={'port': int(options.view_port)},
                           role='view'), publishes=(names.MARKERS_TOPIC,))
     pose_sources = ','.join(sorted(b.publishers.get(names.pose_topic(0), ())))
-    for i in range(n):
-        spec = ProcessSpec(f'agent_{i}', 'iocs_agent.node', names.AGENT_NODE, names.agent_namespace(i),
-                           parameters={'agent_id': i, 'pose_publishers': pose_sources}, role='agent')
-        if i in options.remote_agents:
-            b.remote.append(spec)
-            for topic in (names.state_topic(i), names.cmd_topic(i)):
-                b.publishers.setdefault(topic, set()).add(spec.full_name)
-        else:
-            b.add(spec, publishes=(names.state_topic(i), names.cmd_topic(i)))
+    _add_agents(b, pose_sources, options.pack, frozenset(options.remote_agents))
     b.record.update({names.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', names.SCENARIO_TOPIC: 'std_msgs/msg/String'})
     if scenario.run.mode == 'lockstep':
         b.record[names.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
@@ -312,23 +373,96 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         b.record[names.cmd_topic(i)] = 'geometry_msgs/msg/Twist'
     rig = b.rig(backend.name)
     if not options.record:
-        rig = Rig(rig.backend, rig.processes, {}, rig.publishers, rig.truth_topics, rig.camera, rig.remote)
-    if rig.participants > LOCALHOST_PARTICIPANT_LIMIT:
-        raise RigError(f'this run needs {rig.participants} ROS processes ({n} agents); with LOCALHOST discovery '
-                       f'Fast DDS matches at most {LOCALHOST_PARTICIPANT_LIMIT}: use fewer agents')
-    return rig
+        rig = replace(rig, record_topics={})
+    return replace(rig, discovery=discovery_for(rig.participants, options.discovery, options.discovery_range))
+
+
+def _add_agents(b: _Builder, pose_sources: str, pack: int, remote: frozenset[int] = frozenset()) -> None:
+    """One process per agent (``pack`` 1), or processes of ``pack`` agents each (the last one may hold fewer).
+
+    A ``remote`` agent is started by another machine (``iocs host``): its spec goes to the rig's remote
+    nodes (waited for, not started), its node is still the only allowed publisher of its state and command.
+    Packing applies to the local agents only.
+    """
+    if pack < 1:
+        raise RigError(f'pack must be at least 1 agent per process, got {pack}')
+
+    def agent(i: int) -> NodeSpec:
+        return NodeSpec(names.AGENT_NODE, names.agent_namespace(i), {'agent_id': i, 'pose_publishers': pose_sources})
+
+    def publishes(i: int) -> tuple[str, ...]:
+        return (names.state_topic(i), names.cmd_topic(i))
+
+    def single(i: int) -> ProcessSpec:
+        a = agent(i)
+        return ProcessSpec(f'agent_{i}', 'iocs_agent.node', a.node, a.namespace, parameters=a.parameters, role='agent')
+
+    local = [i for i in range(b.n) if i not in remote]
+    for i in sorted(remote):
+        spec = single(i)
+        b.remote.append(spec)
+        for topic in publishes(i):
+            b.publishers.setdefault(topic, set()).add(spec.full_name)
+    if pack == 1:
+        for i in local:
+            b.add(single(i), publishes=publishes(i))
+        return
+    from iocs_agent.pack import format_agents
+
+    for first in range(0, len(local), pack):
+        ids = local[first:first + pack]
+        nodes = [agent(i) for i in ids]
+        contiguous = ids == list(range(ids[0], ids[-1] + 1))
+        name = f'agents_{ids[0]}' if len(ids) == 1 else (f'agents_{ids[0]}-{ids[-1]}' if contiguous
+                                                          else 'agents_' + '_'.join(map(str, ids)))
+        b.add_packed(ProcessSpec(name, 'iocs_agent.pack', nodes[0].node, nodes[0].namespace,
+                                 parameters=nodes[0].parameters, role='agent', more_nodes=tuple(nodes[1:]),
+                                 args=('--agents', format_agents(ids))),
+                     {a.full_name: publishes(i) for i, a in zip(ids, nodes, strict=True)})
+
+
+def is_server_address(text: str) -> bool:
+    """Whether ``text`` is ``ADDRESS:PORT`` (a discovery server of someone else's, ``--discovery ADDRESS:PORT``)."""
+    address, sep, port = text.rpartition(':')
+    return bool(sep and address and port.isdigit() and 0 < int(port) < 65536)
+
+
+def discovery_for(participants: int, mode: str, discovery_range: str = 'LOCALHOST') -> str:
+    """``simple``, ``server`` or ``external`` for a run of ``participants`` DDS participants (see DISCOVERY_MODES).
+
+    ``mode`` is one of DISCOVERY_MODES or ``ADDRESS:PORT`` (``external``: the run's processes are clients of
+    that server). Only LOCALHOST simple discovery is limited to LOCALHOST_PARTICIPANT_LIMIT participants
+    (multicast on an interface or a subnet is not): ``auto`` is ``server`` only then.
+
+    Raises:
+        RigError: an unknown mode, or ``simple`` for more participants than LOCALHOST discovery matches.
+    """
+    if is_server_address(mode):
+        return 'external'
+    if mode not in DISCOVERY_MODES:
+        raise RigError(f'discovery must be one of {", ".join(DISCOVERY_MODES)} or ADDRESS:PORT of a discovery '
+                       f'server, got {mode!r}')
+    limited = discovery_range == 'LOCALHOST' and participants > LOCALHOST_PARTICIPANT_LIMIT
+    if mode == 'auto':
+        return 'server' if limited else 'simple'
+    if mode == 'simple' and limited:
+        raise RigError(f'this run needs {participants} ROS processes; with LOCALHOST discovery Fast DDS matches at '
+                       f'most {LOCALHOST_PARTICIPANT_LIMIT}: pack agents (--pack K), or let the run start a '
+                       'discovery server (--discovery auto or server)')
+    return mode
 
 
 def ros_parameters(rig: Rig, scenario_file: Path, bag_path: Path | None) -> dict[str, Any]:
     """The run's params.yaml: ``scenario_file`` for every node, and each node's own parameters."""
     params: dict[str, Any] = {'/**': {'ros__parameters': {'scenario_file': str(scenario_file)}}}
     for spec in rig.processes:
-        own = dict(spec.parameters)
-        if spec.role == 'recorder':
-            if bag_path is None:
-                continue
-            own = {'bag_path': str(bag_path), 'topics': [f'{t}={m}' for t, m in rig.record_topics.items()],
-                   'flush_period': 0.5}
-        if own:
-            params[spec.full_name] = {'ros__parameters': own}
+        for node in spec.nodes:
+            own = dict(node.parameters)
+            if spec.role == 'recorder':
+                if bag_path is None:
+                    continue
+                own = {'bag_path': str(bag_path), 'topics': [f'{t}={m}' for t, m in rig.record_topics.items()],
+                       'flush_period': 0.5}
+            if own:
+                params[node.full_name] = {'ros__parameters': own}
     return params
