@@ -15,6 +15,7 @@ from iocs_bringup.rig import (
     backend_for,
     config_dir,
     discovery_for,
+    is_server_address,
     rig_for,
     ros_parameters,
 )
@@ -170,6 +171,36 @@ def test_packing_brings_a_large_run_under_the_localhost_limit():
     packed = rig_for(sc, backend, RigOptions(RUN, pack=8))
     assert packed.participants == 8 + 4 and packed.discovery == 'simple'
     assert len(packed.expected_nodes()) == 64 + 3
+
+
+def test_remote_agents_are_expected_not_started_and_only_local_agents_are_packed():
+    backend = backend_for('sim')
+    sc = scenario_of_n(backend, 7)
+    rig = rig_for(sc, backend, RigOptions(RUN, pack=3, remote_agents=(1, 5)))
+    assert [p.name for p in rig.by_role('agent')] == ['agents_0_2_3', 'agents_4_6']
+    assert [p.args for p in rig.by_role('agent')] == [('--agents', '0,2,3'), ('--agents', '4,6')]
+    assert [p.name for p in rig.remote] == ['agent_1', 'agent_5']
+    assert all(p.module == 'iocs_agent.node' and p.more_nodes == () for p in rig.remote)
+    # Waited for and judged like the others: the same nodes and publisher rules as a run of all-local agents.
+    local = rig_for(sc, backend, RigOptions(RUN))
+    assert rig.expected_nodes() == local.expected_nodes()
+    assert rig.publishers == local.publishers and rig.publishers['/agent_5/cmd_vel'] == {'/agent_5/iocs_agent'}
+    assert rig.participants == local.participants - 5
+    assert '/agent_5/iocs_agent' not in ros_parameters(rig, Path('/x/scenario.yaml'), None)
+    with pytest.raises(RigError, match=r'remote agents \[7\] are not agents'):
+        rig_for(sc, backend, RigOptions(RUN, remote_agents=(7,)))
+
+
+def test_only_localhost_discovery_is_limited_and_an_address_names_someone_elses_server():
+    n = LOCALHOST_PARTICIPANT_LIMIT + 1
+    assert discovery_for(n, 'auto', 'SUBNET') == 'simple'  # multicast on a network: no LOCALHOST limit
+    assert discovery_for(n, 'simple', 'SUBNET') == 'simple'
+    assert discovery_for(n, '192.168.1.10:11811') == 'external'
+    assert is_server_address('192.168.1.10:11811') and is_server_address('pc-a:11811')
+    assert not any(is_server_address(t) for t in ('server', '192.168.1.10', ':11811', 'a:0', 'a:70000', 'a:x'))
+    backend = backend_for('sim')
+    rig = rig_for(scenario_of_n(backend, 40), backend, RigOptions(RUN, discovery='auto', discovery_range='SUBNET'))
+    assert rig.discovery == 'simple'
 
 
 def test_the_params_file_gives_every_node_its_own_parameters():

@@ -12,8 +12,9 @@ The executor is ``IOCS_EXECUTOR`` from the environment (default :data:`DEFAULT_E
 
 Measured on this 2-core machine (bench/scale.py): the events executor costs the least CPU per
 message and per node, but it is not the default: the bridge crashed in it (``SystemError: null
-argument to internal routine`` from ``spin_once``, with its I/O thread publishing). The faults it showed here before (it ignored SIGINT and SIGTERM,
-and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
+argument to internal routine`` from ``spin_once``, with its I/O thread publishing). The faults it
+showed here before (it ignored SIGINT and SIGTERM, and busy-looped at 0.15 core with nothing to do)
+both come from ``EventsExecutor.spin()`` without a
 timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
 
 Signals: SIGINT and SIGTERM set a flag that ends the loop between two callbacks (at most

@@ -34,9 +34,11 @@ from iocs_agent.scenario import SHIPPED_CONFIG, Scenario
 # LOCALHOST discovery of the Fast DDS in the wheels matches at most this many participants.
 LOCALHOST_PARTICIPANT_LIMIT = 32
 # How a run's participants find each other (RigOptions.discovery, ``iocs run --discovery``):
-# ``simple``: Fast DDS's own (ROS_AUTOMATIC_DISCOVERY_RANGE), at most LOCALHOST_PARTICIPANT_LIMIT;
-# ``server``: a Fast DDS discovery server of the run on the loopback (iocs_bringup.discovery);
-# ``auto``: ``server`` when the run has more participants than ``simple`` matches, else ``simple``.
+# ``simple``: Fast DDS's own (ROS_AUTOMATIC_DISCOVERY_RANGE), with LOCALHOST at most LOCALHOST_PARTICIPANT_LIMIT;
+# ``server``: a Fast DDS discovery server of the run (iocs_bringup.discovery), on the loopback, or on the
+#     run's ``--interface`` (where other machines' ``iocs host --discovery ADDRESS:PORT`` reach it);
+# ``auto``: ``server`` when the run has more participants than LOCALHOST ``simple`` matches, else ``simple``.
+# ``iocs run --discovery ADDRESS:PORT`` names someone else's server instead (multi-host runs, docs/network.md).
 DISCOVERY_MODES = ('auto', 'simple', 'server')
 
 
@@ -116,7 +118,9 @@ class Rig:
         truth_topics: per agent, the pose topic that tells where the robot really is (the simulator's
             or the emulator's truth where one exists, else the pose source's), judged by the monitor.
         camera: a vision node measures the poses (progress hints name the camera when poses stop).
-        discovery: ``simple`` or ``server`` (the run starts a discovery server, see DISCOVERY_MODES).
+        remote: nodes of the run that another machine starts (``iocs host``): waited for, not started.
+        discovery: ``simple``, ``server`` (the run starts a discovery server) or ``external`` (someone
+            else's server, ``ADDRESS:PORT``); see DISCOVERY_MODES.
     """
 
     backend: str
@@ -125,11 +129,12 @@ class Rig:
     publishers: dict[str, frozenset[str]]
     truth_topics: tuple[str, ...]
     camera: bool = False
+    remote: tuple[ProcessSpec, ...] = ()
     discovery: str = 'simple'
 
     def expected_nodes(self) -> set[tuple[str, str]]:
-        """(node, namespace) of every node the run waits for."""
-        return {(n.node, n.namespace) for p in self.processes for n in p.nodes}
+        """(node, namespace) of every node the run waits for, started here (packed ones too) or on another machine."""
+        return {(n.node, n.namespace) for p in (*self.processes, *self.remote) for n in p.nodes}
 
     @property
     def participants(self) -> int:
@@ -151,9 +156,13 @@ class RigOptions:
         view_port: start the live view on this port.
         camera: the vision node's settings (``iocs_vision.config.CameraConfig``), or None.
         hardware: the robots of the ``epuck`` backend (``epuck_bridge.config.Hardware``), or None.
+        remote_agents: agents that another machine runs (``iocs host``): expected, not started here.
         emulated_generation: the e-puck generation the ``emulated`` backends emulate (``epuck1``/``epuck2``).
-        pack: agents per agent process (1: one process each; K: ``iocs_agent.pack`` processes of K).
-        discovery: one of DISCOVERY_MODES.
+        pack: agents per agent process (1: one process each; K: ``iocs_agent.pack`` processes of K); remote
+            agents are never packed here (their host starts them).
+        discovery: one of DISCOVERY_MODES, or ``ADDRESS:PORT`` of a discovery server the run uses.
+        discovery_range: the run's effective ``ROS_AUTOMATIC_DISCOVERY_RANGE``: only LOCALHOST is limited to
+            LOCALHOST_PARTICIPANT_LIMIT participants (``auto`` then starts a server).
     """
 
     run_dir: Path
@@ -162,9 +171,11 @@ class RigOptions:
     view_port: int | None = None
     camera: Any = None
     hardware: Any = None
+    remote_agents: tuple[int, ...] = ()
     emulated_generation: str = 'epuck1'
     pack: int = 1
     discovery: str = 'auto'
+    discovery_range: str = 'LOCALHOST'
 
 
 @dataclass(frozen=True)
@@ -209,6 +220,7 @@ class _Builder:
         self.publishers: dict[str, set[str]] = {}
         self.truth: list[str] = [names.pose_topic(i) for i in range(self.n)]
         self.camera = False
+        self.remote: list[ProcessSpec] = []
 
     def add(self, spec: ProcessSpec, publishes: tuple[str, ...] = ()) -> ProcessSpec:
         self.processes.append(spec)
@@ -229,7 +241,8 @@ class _Builder:
 
     def rig(self, backend: str) -> Rig:
         return Rig(backend, tuple(self.processes), dict(self.record),
-                   {t: frozenset(p) for t, p in self.publishers.items()}, tuple(self.truth), self.camera)
+                   {t: frozenset(p) for t, p in self.publishers.items()}, tuple(self.truth), self.camera,
+                   tuple(self.remote))
 
 
 def _pose_topics(n: int) -> tuple[str, ...]:
@@ -341,6 +354,9 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         raise RigError(f'the {backend.name} backend needs camera settings')
     b = _Builder(scenario, options)
     n = b.n
+    unknown = sorted(set(options.remote_agents) - set(range(n)))
+    if unknown:
+        raise RigError(f'remote agents {unknown} are not agents of {scenario.name} (0..{n - 1})')
     if options.record:
         b.add(ProcessSpec('recorder', 'iocs_bringup.recorder', names.RECORDER_NODE, role='recorder'))
     b.add(ProcessSpec('referee', 'iocs_bringup.referee', names.REFEREE_NODE, role='referee'),
@@ -350,7 +366,7 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
         b.add(ProcessSpec('view', 'iocs_bringup.live', names.VIEW_NODE, parameters={'port': int(options.view_port)},
                           role='view'), publishes=(names.MARKERS_TOPIC,))
     pose_sources = ','.join(sorted(b.publishers.get(names.pose_topic(0), ())))
-    _add_agents(b, pose_sources, options.pack)
+    _add_agents(b, pose_sources, options.pack, frozenset(options.remote_agents))
     b.record.update({names.GOAL_TOPIC: 'iocs_msgs/msg/FormationGoal', names.SCENARIO_TOPIC: 'std_msgs/msg/String'})
     if scenario.run.mode == 'lockstep':
         b.record[names.CLOCK_TOPIC] = 'rosgraph_msgs/msg/Clock'
@@ -362,12 +378,17 @@ def rig_for(scenario: Scenario, backend: Backend | str, options: RigOptions) -> 
             b.record[names.nearby_topic(i)] = 'geometry_msgs/msg/PoseArray'
     rig = b.rig(backend.name)
     if not options.record:
-        rig = Rig(rig.backend, rig.processes, {}, rig.publishers, rig.truth_topics, rig.camera)
-    return replace(rig, discovery=discovery_for(rig.participants, options.discovery))
+        rig = replace(rig, record_topics={})
+    return replace(rig, discovery=discovery_for(rig.participants, options.discovery, options.discovery_range))
 
 
-def _add_agents(b: _Builder, pose_sources: str, pack: int) -> None:
-    """One process per agent (``pack`` 1), or processes of ``pack`` agents each (the last one may hold fewer)."""
+def _add_agents(b: _Builder, pose_sources: str, pack: int, remote: frozenset[int] = frozenset()) -> None:
+    """One process per agent (``pack`` 1), or processes of ``pack`` agents each (the last one may hold fewer).
+
+    A ``remote`` agent is started by another machine (``iocs host``): its spec goes to the rig's remote
+    nodes (waited for, not started), its node is still the only allowed publisher of its state and command.
+    Packing applies to the local agents only.
+    """
     if pack < 1:
         raise RigError(f'pack must be at least 1 agent per process, got {pack}')
 
@@ -377,35 +398,59 @@ def _add_agents(b: _Builder, pose_sources: str, pack: int) -> None:
     def publishes(i: int) -> tuple[str, ...]:
         return (names.state_topic(i), names.cmd_topic(i))
 
+    def single(i: int) -> ProcessSpec:
+        a = agent(i)
+        return ProcessSpec(f'agent_{i}', 'iocs_agent.node', a.node, a.namespace, parameters=a.parameters, role='agent')
+
+    local = [i for i in range(b.n) if i not in remote]
+    for i in sorted(remote):
+        spec = single(i)
+        b.remote.append(spec)
+        for topic in publishes(i):
+            b.publishers.setdefault(topic, set()).add(spec.full_name)
     if pack == 1:
-        for i in range(b.n):
-            a = agent(i)
-            b.add(ProcessSpec(f'agent_{i}', 'iocs_agent.node', a.node, a.namespace, parameters=a.parameters,
-                              role='agent'), publishes=publishes(i))
+        for i in local:
+            b.add(single(i), publishes=publishes(i))
         return
     from iocs_agent.pack import format_agents
 
-    for first in range(0, b.n, pack):
-        ids = list(range(first, min(first + pack, b.n)))
+    for first in range(0, len(local), pack):
+        ids = local[first:first + pack]
         nodes = [agent(i) for i in ids]
-        name = f'agents_{ids[0]}' if len(ids) == 1 else f'agents_{ids[0]}-{ids[-1]}'
+        contiguous = ids == list(range(ids[0], ids[-1] + 1))
+        name = f'agents_{ids[0]}' if len(ids) == 1 else (f'agents_{ids[0]}-{ids[-1]}' if contiguous
+                                                          else 'agents_' + '_'.join(map(str, ids)))
         b.add_packed(ProcessSpec(name, 'iocs_agent.pack', nodes[0].node, nodes[0].namespace,
                                  parameters=nodes[0].parameters, role='agent', more_nodes=tuple(nodes[1:]),
                                  args=('--agents', format_agents(ids))),
                      {a.full_name: publishes(i) for i, a in zip(ids, nodes, strict=True)})
 
 
-def discovery_for(participants: int, mode: str) -> str:
-    """``simple`` or ``server`` for a run of ``participants`` DDS participants (see DISCOVERY_MODES).
+def is_server_address(text: str) -> bool:
+    """Whether ``text`` is ``ADDRESS:PORT`` (a discovery server of someone else's, ``--discovery ADDRESS:PORT``)."""
+    address, sep, port = text.rpartition(':')
+    return bool(sep and address and port.isdigit() and 0 < int(port) < 65536)
+
+
+def discovery_for(participants: int, mode: str, discovery_range: str = 'LOCALHOST') -> str:
+    """``simple``, ``server`` or ``external`` for a run of ``participants`` DDS participants (see DISCOVERY_MODES).
+
+    ``mode`` is one of DISCOVERY_MODES or ``ADDRESS:PORT`` (``external``: the run's processes are clients of
+    that server). Only LOCALHOST simple discovery is limited to LOCALHOST_PARTICIPANT_LIMIT participants
+    (multicast on an interface or a subnet is not): ``auto`` is ``server`` only then.
 
     Raises:
         RigError: an unknown mode, or ``simple`` for more participants than LOCALHOST discovery matches.
     """
+    if is_server_address(mode):
+        return 'external'
     if mode not in DISCOVERY_MODES:
-        raise RigError(f'discovery must be one of {", ".join(DISCOVERY_MODES)}, got {mode!r}')
+        raise RigError(f'discovery must be one of {", ".join(DISCOVERY_MODES)} or ADDRESS:PORT of a discovery '
+                       f'server, got {mode!r}')
+    limited = discovery_range == 'LOCALHOST' and participants > LOCALHOST_PARTICIPANT_LIMIT
     if mode == 'auto':
-        return 'server' if participants > LOCALHOST_PARTICIPANT_LIMIT else 'simple'
-    if mode == 'simple' and participants > LOCALHOST_PARTICIPANT_LIMIT:
+        return 'server' if limited else 'simple'
+    if mode == 'simple' and limited:
         raise RigError(f'this run needs {participants} ROS processes; with LOCALHOST discovery Fast DDS matches at '
                        f'most {LOCALHOST_PARTICIPANT_LIMIT}: pack agents (--pack K), or let the run start a '
                        'discovery server (--discovery auto or server)')
