@@ -1,5 +1,5 @@
-# Scenario C's circle of six (radius 120 px = 0.3 m) on e-pucks: wheel saturation and the clipped
-# eq. 21, as epuck_static; neighbours on the circle are 0.3 m apart, bodies 74 mm across.
+# Scenario C's circle of six (radius 120 px = 0.3 m) on e-pucks: wheel saturation, the safety stage
+# and the turn-in-place reference, as epuck_static; neighbours 0.3 m apart, bodies 74 mm across.
 # Run: iocs run epuck_circle_6 --hardware emulated
 name: epuck_circle_6
 description: Six e-pucks to a circle of radius 0.3 m in the 1.6 x 1.2 m arena.

@@ -25,7 +25,8 @@ def test_a_sigkilled_bridge_leaves_the_wheels_turning_and_stop_robot_stops_them(
     env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     bridge = subprocess.Popen([sys.executable, '-m', 'epuck_bridge.node', '--ros-args', '-r',
                                f'__ns:={names.agent_namespace(0)}', '-p', f'device:={robot.device}',
-                               '-p', f'generation:={generation}', '-p', 'command_rate:=50.0'],
+                               '-p', f'generation:={generation}', '-p', 'command_rate:=50.0',
+                               '-p', 'command_publishers:=/driver'],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     spawn.append(bridge)
     context = rclpy.Context()

@@ -25,7 +25,8 @@ def graph(domain_id):
     rclpy.init(context=context, domain_id=domain_id)
     bridge = BridgeNode(namespace=names.agent_namespace(0), context=context, parameter_overrides=[
         Parameter('device', value=robot.device), Parameter('generation', value='epuck2'),
-        Parameter('command_rate', value=50.0), Parameter('reply_timeout', value=60.0)])
+        Parameter('command_rate', value=50.0), Parameter('reply_timeout', value=60.0),
+        Parameter('command_publishers', value='/driver')])
     driver = rclpy.create_node('driver', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(bridge)
@@ -100,3 +101,27 @@ def test_shutdown_stops_the_wheels(graph):
     while robot.wheel_rates() != (0.0, 0.0) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert robot.wheel_rates() == (0.0, 0.0)
+
+
+def test_a_stranger_on_cmd_vel_stops_the_robot_for_the_rest_of_the_run(graph):
+    robot, bridge, driver, executor = graph
+    pub = driver.create_publisher(Twist, names.cmd_topic(0), qos.command_qos('free'))
+    geometry = EpuckGeometry.of('epuck2')
+    moving = twist_to_steps(0.05, 0.0, geometry)
+    assert spin_until(executor, lambda: pub.publish(twist(0.05, 0.0)) or tuple(robot.emulator.commanded) == moving,
+                      20.0)
+    stranger = rclpy.create_node('stranger', context=bridge.context)
+    executor.add_node(stranger)
+    try:
+        rogue = stranger.create_publisher(Twist, names.cmd_topic(0), qos.command_qos('free'))
+        assert spin_until(executor, lambda: rogue.publish(twist(0.1, 0.0)) or bool(bridge.intruder), 30.0)
+        assert '/stranger' in bridge.intruder
+        # The driver's commands do not move it again either: stopped for good.
+        assert spin_until(executor, lambda: pub.publish(twist(0.05, 0.0)) or tuple(robot.emulator.commanded) == (0, 0),
+                          20.0)
+        for _ in range(20):
+            pub.publish(twist(0.05, 0.0))
+            executor.spin_once(timeout_sec=0.02)
+        assert tuple(robot.emulator.commanded) == (0, 0)
+    finally:
+        stranger.destroy_node()

@@ -12,6 +12,9 @@ Parameters:
     proximity_every (int, default 1): read the 8 IR proximity sensors in every k-th exchange (0: never).
     source_stamps (bool, default true): a command's age counts from its publisher's stamp (same host,
         or synchronised clocks); false: from when the bridge received it.
+    command_publishers (str, default ''): the full node names allowed to publish ``cmd_vel``, comma-
+        separated; '' is the agent of this namespace (``/agent_<i>/iocs_agent``), ``*`` anyone (a
+        teleop of your own). Checked once a second: a stranger stops the robot for the rest of the run.
 
 In namespace ``/agent_<i>``: subscribes ``cmd_vel`` (geometry_msgs/Twist), publishes ``odom``
 (nav_msgs/Odometry from the step counters, int16 wrap handled), ``proximity`` (geometry_msgs/PoseArray
@@ -45,6 +48,7 @@ from epuck_bridge.kinematics import EpuckGeometry, max_steps_per_second
 from iocs_agent import names, qos
 from iocs_agent.conversions import points_to_msg
 from iocs_agent.geometry import yaw_to_quaternion
+from iocs_agent.graph import PublisherWatch
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 
 #: Measured in bench/epuck_link.py: reading the sensors in every exchange costs little command rate.
@@ -68,6 +72,9 @@ class BridgeNode(Node):
         self.declare_parameter('proximity_every', DEFAULT_PROXIMITY_EVERY,
                                d(description='read the IR proximity sensors every k-th exchange (0: never)'))
         self.declare_parameter('source_stamps', True, d(description="a command's age from its publisher's stamp"))
+        self.declare_parameter('command_publishers', '', d(
+            description="comma-separated full node names allowed to publish cmd_vel ('': the agent of this "
+                        "namespace, /agent_<i>/iocs_agent; '*': anyone)"))
         device = str(self.get_parameter('device').value)
         if not device:
             raise ValueError('parameter device is not set')
@@ -100,9 +107,28 @@ class BridgeNode(Node):
         self._worker = threading.Thread(target=self._run, daemon=True)
         self._worker.start()
         self.create_timer(1.0, self._publish_diagnostics)
+        self.intruder = ''  # a stranger published on cmd_vel: the robot is stopped for the rest of the run
+        allowed = str(self.get_parameter('command_publishers').value).strip()
+        if allowed != '*':
+            self.allowed_publishers = ({p.strip() for p in allowed.split(',') if p.strip()} if allowed else
+                                       {names.full_node_name(names.AGENT_NODE, self.get_namespace())})
+            self._watch = PublisherWatch(self)
+            self.create_timer(1.0, self._check_publishers)
         self.get_logger().info(f'bridging {self.get_namespace()}/cmd_vel to {device}')
 
+    def _check_publishers(self) -> None:
+        if self.intruder:
+            return
+        topic = f'{self.get_namespace().rstrip("/")}/cmd_vel'
+        strangers = self._watch.strangers(topic, self.allowed_publishers)
+        if strangers:
+            self.intruder = f'unexpected publisher {strangers[0]} on {topic}'
+            self.core.set_command(0.0, 0.0, stamp=time.monotonic())
+            self.get_logger().error(f'{self.intruder}: robot stopped for the rest of the run')
+
     def _on_cmd(self, msg: Twist, info: dict) -> None:
+        if self.intruder:
+            return
         received = time.monotonic()
         age = 0.0
         published = info.get('source_timestamp', 0) if self.source_stamps else 0

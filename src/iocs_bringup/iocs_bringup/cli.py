@@ -298,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
                        help='override a scenario value (repeatable), e.g. control.iocs=false')
     p_run.add_argument('--seed', type=int, help='initial-pose seed (default: the scenario\'s)')
     p_run.add_argument('--output', default='runs', help='where run directories go (default: runs)')
-    p_run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: from the pid)')
+    p_run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free domain, claimed for this run)')
     _add_discovery(p_run, run=True)
     p_run.add_argument('--remote-agents', action='append', default=[], metavar='[HOST:]AGENTS',
                        help='agents that `iocs host` runs on another machine, e.g. pi-a:1,2 (repeatable)')
@@ -312,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
                        help='sim (default), emulated e-pucks on ptys, or real e-pucks (--hardware-file)')
     p_run.add_argument('--hardware-file', help='robots for --hardware epuck (default config/hardware/epuck.yaml)')
     p_run.add_argument('--camera', action='store_true',
-                       help='sim: close the loop through a rendered camera and the vision node (free-running)')
+                       help='close the loop through a rendered camera and the vision node (sim or emulated robots; '
+                            "the scenario's run.mode)")
     p_run.add_argument('--camera-file', help='camera settings (default config/camera/rendered.yaml with --camera, '
                                              'config/camera/webcam.yaml with --hardware epuck; "external" there: '
                                              'no vision node, poses from your own camera node)')

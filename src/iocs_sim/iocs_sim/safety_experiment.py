@@ -28,7 +28,7 @@ from iocs_sim.world import World
 
 Progress = Callable[[int], None]
 
-#: The stage as recommended for the e-puck scenarios: the defaults (docs/safety.md, "Choosing the parameters").
+#: The stage as recommended for the e-puck scenarios: the defaults (docs/safety.md, "Selecting it").
 RECOMMENDED = SafetyParams(kind='barrier')
 #: Starts keep at least this gap between two bodies [m] (the same starts for every variant and parameter).
 START_GAP = 0.01
