@@ -13,7 +13,6 @@ from iocs_agent.scenario import load_scenario
 from iocs_bringup.analysis import analyze, summary_markdown
 from iocs_bringup.bagread import extract_run, read_bag
 from iocs_bringup.plots import (
-    _plt,
     animation,
     errors_figure,
     figures,
@@ -21,6 +20,7 @@ from iocs_bringup.plots import (
     trajectories_figure,
     wrapped_for_plot,
 )
+from iocs_sim.plotting import pyplot
 
 # The run-like bags of test_bagread.py (tests are imported by path here, not as a package).
 _spec = importlib.util.spec_from_file_location('bagread_bags', Path(__file__).with_name('test_bagread.py'))
@@ -45,7 +45,7 @@ def finite_xy(line) -> np.ndarray:
 @pytest.fixture(autouse=True)
 def close_figures():
     yield
-    _plt().close('all')
+    pyplot().close('all')
 
 
 def test_camera_run_trajectories_are_the_true_paths_with_the_vision_poses_as_dots(tmp_path):

@@ -50,8 +50,8 @@ def test_lockstep_camera_loop_converges_identically_run_after_run(tmp_path, doma
     for agent in map(str, range(4)):
         seen = vision[agent]
         assert seen['found_fraction'] >= 0.95, vision
-        assert 0 < seen['position_error_m']['p50'] <= 0.003  # 1.2 px at 2.5 mm/px; measured 1.1-1.5 mm
-        assert seen['heading_error_rad']['p50'] <= 0.03  # measured 0.013-0.015
+        assert 0 < seen['position_error_m']['median'] <= 0.003  # 1.2 px at 2.5 mm/px; measured 1.1-1.5 mm
+        assert seen['heading_error_rad']['median'] <= 0.03  # measured 0.013-0.015
     ticks = data.num_ticks
     assert ticks >= first.converged_tick
 
@@ -66,7 +66,7 @@ def test_free_running_camera_loop_closes(tmp_path, domain_id):
     data, vision = vision_of(result)
     for agent in map(str, range(4)):  # how many frames get through depends on the load: some must
         assert vision[agent]['position_error_m']['n'] >= 10, vision
-        assert vision[agent]['position_error_m']['p50'] <= 0.003, vision
+        assert vision[agent]['position_error_m']['median'] <= 0.003, vision
     assert largest_move(data.truth) > 0.01  # the agents drove the simulated robots on what the camera saw
 
 
@@ -80,7 +80,7 @@ def test_emulated_robots_through_the_camera(tmp_path, domain_id):
     data, vision = vision_of(result)
     for agent in map(str, range(4)):
         assert vision[agent]['position_error_m']['n'] >= 10, vision
-        assert vision[agent]['position_error_m']['p50'] <= 0.004, vision
+        assert vision[agent]['position_error_m']['median'] <= 0.004, vision
     odom = [t for t in data.contents.topics if t.endswith('/odom')]
     assert len(odom) == 4  # the bridges drove the emulated robots
     assert largest_move(data.truth) > 0.005

@@ -24,6 +24,7 @@ from iocs_agent.scenario import Scenario
 from iocs_agent.units import m_to_px
 from iocs_bringup.bagread import RunData
 from iocs_bringup.tracker import ConvergenceTracker
+from iocs_sim.statistics import summary as value_summary
 
 FloatArray = NDArray[np.float64]
 
@@ -42,15 +43,6 @@ class Analysis:
     intermediate_heading: FloatArray  # (T, N) theta - psi, unwrapped
     true_position_error: FloatArray | None = None  # (T, N) m from the simulator's true poses (camera runs)
     true_heading_error: FloatArray | None = None  # (T, N) rad from the simulator's true poses (camera runs)
-
-
-def _stats(values: FloatArray) -> dict[str, float]:
-    values = np.asarray(values, dtype=float)
-    values = values[np.isfinite(values)]
-    if not len(values):
-        return {}
-    return {'p50': float(np.percentile(values, 50)), 'p95': float(np.percentile(values, 95)),
-            'p99': float(np.percentile(values, 99)), 'max': float(values.max()), 'n': int(len(values))}
 
 
 def tick_phrase(tick: int, phase_start: int) -> str:
@@ -91,7 +83,7 @@ def vision_accuracy(run: RunData) -> dict[str, Any] | None:
         position = np.hypot(*(seen[both, i, :2] - truth[both, i, :2]).T)
         heading = np.abs(wrap_angle(seen[both, i, 2] - truth[both, i, 2]))
         out[str(i)] = {'found_fraction': float(both.sum() / max(shown.sum(), 1)),
-                       'position_error_m': _stats(position), 'heading_error_rad': _stats(heading)}
+                       'position_error_m': value_summary(position), 'heading_error_rad': value_summary(heading)}
     return out
 
 
@@ -130,11 +122,11 @@ def analyze(run: RunData, box: float | None = None) -> Analysis:
     latency: dict[str, Any] = {}
     pose_to_cmd = (run.command_receive_ns - run.pose_receive_ns) / 1e6
     valid = (run.command_receive_ns >= 0) & (run.pose_receive_ns >= 0)
-    latency['pose_to_command_ms'] = _stats(pose_to_cmd[valid])
+    latency['pose_to_command_ms'] = value_summary(pose_to_cmd[valid])
     lockstep = CLOCK_TOPIC in run.contents.topics
     if not lockstep:  # stamps are wall time: camera (or sim) to recorder
         ok = (run.pose_receive_ns >= 0) & (run.pose_stamp_ns >= 0)
-        latency['pose_stamp_to_recorder_ms'] = _stats((run.pose_receive_ns - run.pose_stamp_ns)[ok] / 1e6)
+        latency['pose_stamp_to_recorder_ms'] = value_summary((run.pose_receive_ns - run.pose_stamp_ns)[ok] / 1e6)
     last = int(np.flatnonzero(complete)[-1]) if complete.any() else -1
 
     def snapshot(k: int) -> dict[str, Any]:
@@ -220,15 +212,15 @@ def summary_markdown(a: Analysis) -> str:
                   '| agent | found | position p50 / p95 [mm] | heading p50 / p95 [rad] |', '|---|---|---|---|']
         for i, v in s['vision'].items():
             p, h = v['position_error_m'], v['heading_error_rad']
-            if p:
-                lines.append(f'| {i} | {v["found_fraction"]:.1%} | {p["p50"] * 1e3:.2f} / {p["p95"] * 1e3:.2f} | '
-                             f'{h["p50"]:.4f} / {h["p95"]:.4f} |')
+            if p['n']:
+                lines.append(f'| {i} | {v["found_fraction"]:.1%} | {p["median"] * 1e3:.2f} / {p["p95"] * 1e3:.2f} | '
+                             f'{h["median"]:.4f} / {h["p95"]:.4f} |')
             else:
                 lines.append(f'| {i} | {v["found_fraction"]:.1%} | - | - |')
-    lines += ['', '| latency | p50 | p95 | p99 | max | n |', '|---|---|---|---|---|---|']
+    lines += ['', '| latency | median | p95 | p99 | max | n |', '|---|---|---|---|---|---|']
     for name, st in s['latency'].items():
-        if st:
-            lines.append(f'| {name} | {st["p50"]:.2f} | {st["p95"]:.2f} | {st["p99"]:.2f} | {st["max"]:.2f} | '
+        if st['n']:
+            lines.append(f'| {name} | {st["median"]:.2f} | {st["p95"]:.2f} | {st["p99"]:.2f} | {st["max"]:.2f} | '
                          f'{st["n"]} |')
     return '\n'.join(lines) + '\n'
 

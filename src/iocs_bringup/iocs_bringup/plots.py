@@ -16,16 +16,10 @@ from numpy.typing import NDArray
 
 from iocs_agent.geometry import wrap_angle
 from iocs_bringup.analysis import Analysis
+from iocs_sim.plotting import pyplot
 
 FloatArray = NDArray[np.float64]
 DPI = 120
-
-
-def _plt() -> Any:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def paths_of(a: Analysis) -> tuple[FloatArray, str]:
@@ -103,7 +97,7 @@ def trajectories_figure(a: Analysis) -> Any:
     """Paths, intermediate points, start and end, desired positions of every phase, the arena."""
     from matplotlib.lines import Line2D
 
-    plt = _plt()
+    plt = pyplot()
     run = a.run
     n = run.num_agents
     paths, path_label = paths_of(a)
@@ -148,7 +142,7 @@ def errors_figure(a: Analysis) -> Any:
     """Position and heading errors over time, with the box, the formation switches and convergence."""
     from matplotlib.lines import Line2D
 
-    plt = _plt()
+    plt = pyplot()
     run = a.run
     n = run.num_agents
     t = np.arange(run.num_ticks) * run.dt
@@ -187,7 +181,7 @@ def orientations_figure(a: Analysis) -> Any:
     """Body and intermediate headings, psi and the commanded angular velocity over time."""
     from matplotlib.lines import Line2D
 
-    plt = _plt()
+    plt = pyplot()
     run = a.run
     n = run.num_agents
     t = np.arange(run.num_ticks) * run.dt
@@ -217,7 +211,7 @@ def orientations_figure(a: Analysis) -> Any:
 
 def figures(a: Analysis, out: Path) -> list[str]:
     """Write the PNGs of one run into ``out``; returns their names."""
-    plt = _plt()
+    plt = pyplot()
     names = []
     for name, make in (('trajectories.png', trajectories_figure), ('errors.png', errors_figure),
                        ('orientations.png', orientations_figure)):
@@ -234,7 +228,7 @@ def animation(a: Analysis, path: Path, frames: int = 120, fps: int = 15) -> Path
     from matplotlib.lines import Line2D
     from PIL import Image
 
-    plt = _plt()
+    plt = pyplot()
     run = a.run
     n = run.num_agents
     paths, path_label = paths_of(a)

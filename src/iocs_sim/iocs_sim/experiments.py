@@ -28,6 +28,7 @@ from iocs_agent.law import ControlParams, Reference, Strategy, controlled_point
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.units import m_to_px
 from iocs_sim.batch import BatchResult, simulate
+from iocs_sim.parallel import map_tasks
 from iocs_sim.safety_experiment import SafetyConfig, experiment_safety
 from iocs_sim.statistics import column_quantiles, median_iqr, summary
 from iocs_sim.world import World
@@ -330,20 +331,7 @@ def experiment_c(cfg: ReproduceConfig, progress: Progress | None = None) -> list
 
     Returns one dict per (reference, N), sorted: :func:`lambda_metrics` plus ``n`` and ``reference``.
     """
-    tasks = sweep_tasks(cfg)
-    results = []
-    if cfg.workers > 1:
-        import multiprocessing as mp
-        with mp.get_context('fork').Pool(cfg.workers) as pool:
-            for k, item in enumerate(pool.imap_unordered(sweep_task, tasks)):
-                results.append(item)
-                if progress:
-                    progress(k + 1)
-    else:
-        for k, task in enumerate(tasks):
-            results.append(sweep_task(task))
-            if progress:
-                progress(k + 1)
+    results = map_tasks(sweep_task, sweep_tasks(cfg), cfg.workers, progress)
     return sorted(results, key=lambda r: (r['reference'], r['n']))
 
 

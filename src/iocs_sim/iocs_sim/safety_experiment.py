@@ -24,6 +24,7 @@ from iocs_agent.scenario import load_scenario
 from iocs_sim.batch import BatchResult, simulate
 from iocs_sim.formatting import number
 from iocs_sim.liveness import LivenessParams
+from iocs_sim.parallel import map_tasks
 from iocs_sim.world import World
 
 Progress = Callable[[int], None]
@@ -179,21 +180,7 @@ def row_metrics(res: BatchResult, desired_heading: float, dt: float) -> dict[str
 
 def experiment_safety(cfg: SafetyConfig, progress: Progress | None = None) -> dict[str, Any]:
     """Every row of the table, with worker processes like experiment C; returns per case its rows."""
-    tasks = cfg.tasks()
-    rows = []
-    if cfg.workers > 1:
-        import multiprocessing as mp
-        with mp.get_context('fork').Pool(cfg.workers) as pool:
-            for k, row in enumerate(pool.imap_unordered(run_task, tasks)):
-                rows.append(row)
-                if progress:
-                    progress(k + 1)
-    else:
-        for k, task in enumerate(tasks):
-            rows.append(run_task(task))
-            if progress:
-                progress(k + 1)
-    return summarise(rows, cfg)
+    return summarise(map_tasks(run_task, cfg.tasks(), cfg.workers, progress), cfg)
 
 
 def summarise(rows: list[dict[str, Any]], cfg: SafetyConfig) -> dict[str, Any]:
