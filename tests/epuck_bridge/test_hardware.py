@@ -136,7 +136,7 @@ def test_fleet_mode_drives_every_robot_from_one_process(tmp_path, domain_id):
         {'agent': i, 'device': r.device} for i, r in enumerate(robots)]}))
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
-    nodes = fleet_nodes(str(hardware), 3, context=context)
+    nodes = fleet_nodes(str(hardware), 3, context=context, command_publishers='/driver')
     driver = rclpy.create_node('driver', context=context)
     pubs = [driver.create_publisher(Twist, f'/agent_{i}/cmd_vel', 10) for i in range(3)]
     executor = SingleThreadedExecutor(context=context)

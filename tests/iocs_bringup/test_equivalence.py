@@ -48,9 +48,9 @@ def test_distributed_lockstep_equals_batch(scenario_path, tmp_path, domain_id):
 
 def test_distributed_lockstep_equals_batch_with_the_safety_stage(tmp_path, domain_id):
     # E-puck bodies, wheel limits and the barrier stage; the sim node publishes each agent's nearby
-    # robots, the agents filter their commands with them. Seed 2: without the stage a body leaves the
-    # arena by 0.43 m in these ticks, so the stage has work to do.
-    overrides = [f'run.max_ticks={TICKS}', 'initial.seed=2', 'run.mode=lockstep', 'control.safety=barrier']
+    # robots, the agents filter their commands with them. Seed 3: without the stage two bodies touch in
+    # these ticks, so the stage has work to do.
+    overrides = [f'run.max_ticks={TICKS}', 'initial.seed=3', 'run.mode=lockstep', 'control.safety=barrier']
     result = run(SCENARIOS / 'epuck_static.yaml', overrides, output_dir=tmp_path, domain_id=domain_id,
                  stop_on_convergence=False, progress=lambda _line: None)
     assert result.reason == 'max_ticks', result.reason
@@ -67,6 +67,7 @@ def test_distributed_lockstep_equals_batch_with_the_safety_stage(tmp_path, domai
     worst = max(float(np.hypot(*(recorded[(k, i)] - safe.poses[k, 0, i, :2])))
                 for k in range(TICKS + 1) for i in range(sc.num_agents))
     assert worst <= 1e-9, f'largest difference {worst:.3g} m'
-    # The stage acted: it kept the bodies inside where the law alone did not.
+    # The stage acted: it kept the bodies apart where the law alone let them touch.
     assert np.abs(safe.poses[..., :2] - unsafe.poses[..., :2]).max() > 0.01
-    assert safe.body_excursion[0] == 0.0 < unsafe.body_excursion[0]
+    assert safe.min_gap[0] >= sc.safety.margin and unsafe.min_gap[0] < 1e-6
+    assert safe.body_excursion[0] == 0.0

@@ -230,8 +230,10 @@ class BridgeNode(Node):
         self.core.stop()
 
 
-def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None) -> list[BridgeNode]:
-    """One :class:`BridgeNode` per robot of a hardware file, to share one process and executor."""
+def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None,
+                command_publishers: str = '') -> list[BridgeNode]:
+    """One :class:`BridgeNode` per robot of a hardware file, to share one process and executor
+    (``command_publishers``: see the module docstring)."""
     from rclpy.parameter import Parameter
 
     from epuck_bridge.config import load_hardware
@@ -239,7 +241,8 @@ def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None) -> lis
     hw = load_hardware(hardware_file, num_agents)
     return [BridgeNode(namespace=names.agent_namespace(r.agent), context=context, parameter_overrides=[
         Parameter('device', value=r.device), Parameter('command_rate', value=hw.command_rate),
-        Parameter('watchdog', value=hw.watchdog), Parameter('generation', value=hw.generation)])
+        Parameter('watchdog', value=hw.watchdog), Parameter('generation', value=hw.generation),
+        Parameter('command_publishers', value=command_publishers)])
         for r in hw.robots]
 
 

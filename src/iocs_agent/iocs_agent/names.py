@@ -41,6 +41,7 @@ CAMERA_NODE = 'iocs_camera'
 EMULATED_ROBOTS_NODE = 'iocs_emulated_robots'
 BRIDGE_NODE = 'epuck_bridge'
 VIEW_NODE = 'iocs_view'
+SENSING_NODE = 'iocs_sensing'  # nearby robots from poses, for a pose source that publishes only poses
 
 _AGENT_TOPIC = re.compile(r'^/agent_(0|[1-9][0-9]*)/([A-Za-z_][A-Za-z0-9_]*)$')
 

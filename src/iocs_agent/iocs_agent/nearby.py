@@ -8,17 +8,21 @@ computes. Published only when the scenario's safety stage is on, before the pose
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PoseArray, PoseStamped
 from numpy.typing import ArrayLike
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import points_to_msg
+from iocs_agent.conversions import msg_to_pose, points_to_msg, stamp_to_ns
 from iocs_agent.safety import SafetyKind
-from iocs_agent.scenario import Scenario
+from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.sensing import nearby_robots, other_robots
+from iocs_agent.spin import NODE_DEFAULTS, run_node
 
 
 class NearbyPublishers:
@@ -62,3 +66,55 @@ class NearbyPublishers:
         for i in np.flatnonzero(seen_mask):
             msg = points_to_msg(nearby[i][near[i]], stamp_ns, names.body_frame(int(i)))
             self.publishers[i].publish(msg)
+
+
+class NearbyNode(Node):
+    """For a pose source of your own that publishes only poses (``--camera-file external``): hears every
+    ``/agent_<i>/pose`` and publishes every seen robot's ``/agent_<i>/nearby`` from the newest poses.
+
+    Parameters: ``scenario_file`` (str, required), ``max_age`` (s, default 0.1): a robot's sensing is
+    published when its own pose arrives, from the other robots' newest poses no older than
+    ``max_age`` before it (older ones are not sensed).
+    """
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(names.SENSING_NODE, **{**NODE_DEFAULTS, **node_kwargs})
+        self.declare_parameter('scenario_file', '', ParameterDescriptor(description='scenario YAML'))
+        self.declare_parameter('max_age', 0.1, ParameterDescriptor(
+            description='other robots\' poses older than this [s] are not sensed'))
+        path = str(self.get_parameter('scenario_file').value)
+        if not path:
+            raise ValueError('parameter scenario_file is not set')
+        sc = load_scenario(path)
+        self.n = sc.num_agents
+        self.max_age_ns = int(float(self.get_parameter('max_age').value) * 1e9)
+        self.out = NearbyPublishers(self, sc)
+        self.poses = np.zeros((self.n, 3))
+        self.stamps = np.full(self.n, -(2 ** 62), dtype=np.int64)
+        for i in range(self.n):
+            self.create_subscription(PoseStamped, names.pose_topic(i), lambda m, i=i: self._on_pose(i, m),
+                                     qos.subscriber_qos(sc.run.mode))
+
+    def _on_pose(self, agent: int, msg: PoseStamped) -> None:
+        try:
+            pose = msg_to_pose(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.poses[agent], self.stamps[agent] = pose, stamp
+        if not self.out.enabled:
+            return
+        seen = self.stamps >= stamp - self.max_age_ns
+        nearby, near = nearby_robots(np.where(seen[:, None], self.poses, 0.0), self.out.radius)
+        mask = near[agent] & seen[self.out.others[agent]]
+        self.out.publishers[agent].publish(points_to_msg(nearby[agent][mask], stamp, names.body_frame(agent)))
+
+
+def main(args: list[str] | None = None) -> int:
+    """``python -m iocs_agent.nearby --ros-args -p scenario_file:=FILE``."""
+    return run_node(NearbyNode, 'iocs-nearby', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -77,7 +77,7 @@ class ProcessSpec:
         parameters: the node's ROS parameters (written to the run's params.yaml).
         start_after: paths that must exist before the process is started (e.g. an emulated robot's pty).
         role: what the process is for: ``agent``, ``pose_source``, ``referee``, ``recorder``, ``bridge``,
-            ``camera``, ``vision`` or ``view``.
+            ``camera``, ``vision``, ``sensing`` (nearby robots from a pose source of your own) or ``view``.
         device: the robot device a bridge drives (for the dead-man stop when the bridge dies).
         more_nodes: further nodes of the same process (packed agents, :mod:`iocs_agent.pack`); a
             process with several nodes gets no ``__ns`` remapping (each node has its namespace).
@@ -320,8 +320,11 @@ def _build_epuck(b: _Builder) -> None:
                  False)
     if b.options.camera is not None:
         _add_vision(b)
-    else:
-        b.publishers.update({t: set() for t in _pose_topics(b.n)})  # someone else's camera: not checked
+        return
+    b.publishers.update({names.pose_topic(i): set() for i in range(b.n)})  # someone else's camera: not checked
+    if b.scenario.safety.kind is not SafetyKind.NONE:  # it publishes only poses: sensing from them here
+        b.add(ProcessSpec('sensing', 'iocs_agent.nearby', names.SENSING_NODE, role='sensing'),
+              publishes=tuple(names.nearby_topic(i) for i in range(b.n)))
 
 
 BACKENDS: dict[str, Backend] = {
