@@ -347,6 +347,8 @@ def main(argv: list[str] | None = None) -> int:
     p_rep.add_argument('--quick', action='store_true', help='small sizes (seconds), for tests and a first look')
     p_rep.add_argument('--workers', type=int, default=2, help='processes for the lambda sweep (default 2)')
     p_rep.add_argument('--rounds-c', type=int, help='rounds per N and lambda in the sweep (default 1000)')
+    p_rep.add_argument('--rounds-safety', type=int, help='random starts per case of the safety table (default 1000; '
+                                                        'about 10 min of 2 cores per 100)')
     p_an = sub.add_parser('analyze', help='metrics, figures and an animation of recorded runs')
     p_an.add_argument('bags', nargs='+', metavar='BAG',
                       help='bag directories (or .mcap files, or run directories); each is analysed on its own')
@@ -399,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == 'reproduce':
         from iocs_sim.report import reproduce
         reproduce(args.output, config_dir(), quick=args.quick, workers=args.workers, rounds_c=args.rounds_c,
-                  show=lambda line: print(line))
+                  rounds_safety=args.rounds_safety, show=lambda line: print(line))
         return 0
     overrides = list(args.overrides)
     if getattr(args, 'mode', None):

@@ -39,7 +39,8 @@ def _advance(bar: Any, label: str, done_before: int) -> Callable[[int], None]:
 
 
 def reproduce(output: str | Path, config_dir: str | Path, quick: bool = False, workers: int = 2,
-              rounds_c: int | None = None, show: Callable[[str], None] | None = None) -> Path:
+              rounds_c: int | None = None, show: Callable[[str], None] | None = None,
+              rounds_safety: int | None = None) -> Path:
     """Run experiments A, B, C and the safety table, write report.md, report.json and the figures into ``output``."""
     from tqdm import tqdm
 
@@ -48,6 +49,8 @@ def reproduce(output: str | Path, config_dir: str | Path, quick: bool = False, w
         cfg = cfg.quick()
     if rounds_c is not None:
         cfg = dataclasses.replace(cfg, rounds_c=rounds_c)
+    if rounds_safety is not None:
+        cfg = dataclasses.replace(cfg, rounds_safety=rounds_safety)
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     steps = progress_steps(cfg)
