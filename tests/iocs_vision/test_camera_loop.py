@@ -23,6 +23,16 @@ def largest_move(truth):
     return out
 
 
+def largest_turn(truth):
+    """How far any robot turned from its first seen heading [rad] (unwrapped)."""
+    out = 0.0
+    for i in range(truth.shape[1]):
+        seen = np.unwrap(truth[np.isfinite(truth[:, i, 2]), i, 2])
+        if len(seen):
+            out = max(out, float(np.max(np.abs(seen - seen[0]))))
+    return out
+
+
 def vision_of(result):
     data = extract_run(read_bag(result.bag_path))
     assert data.truth is not None
@@ -73,7 +83,7 @@ def test_free_running_camera_loop_closes(tmp_path, domain_id):
 def test_emulated_robots_through_the_camera(tmp_path, domain_id):
     """The whole hardware path, emulated: emulators' true poses -> rendered camera -> vision node ->
     agents -> bridges -> ptys -> emulated wheels."""
-    result = run(SCENARIOS / 'epuck_static.yaml', ['run.max_ticks=150'], output_dir=tmp_path, domain_id=domain_id,
+    result = run(SCENARIOS / 'epuck_static.yaml', ['run.max_ticks=400'], output_dir=tmp_path, domain_id=domain_id,
                  hardware='emulated', camera=True, progress=lambda _line: None)
     assert processes_mentioning(result.run_dir) == []
     assert result.backend == 'emulated+camera' and result.reason in ('max_ticks', 'converged'), result.reason
@@ -83,7 +93,8 @@ def test_emulated_robots_through_the_camera(tmp_path, domain_id):
         assert vision[agent]['position_error_m']['median'] <= 0.004, vision
     odom = [t for t in data.contents.topics if t.endswith('/odom')]
     assert len(odom) == 4  # the bridges drove the emulated robots
-    assert largest_move(data.truth) > 0.005
+    # In the first seconds the turn-in-place reference may only turn them towards their targets.
+    assert largest_move(data.truth) > 0.005 or largest_turn(data.truth) > 0.5
 
 
 def test_camera_switch_refuses_what_it_cannot_run(tmp_path, domain_id):

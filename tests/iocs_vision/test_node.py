@@ -18,6 +18,7 @@ from iocs_vision.markers import orb_template
 from iocs_vision.node import (
     DEBUG_IMAGE_TOPIC,
     IMAGE_TOPIC,
+    LOCKSTEP_IMAGE_QOS,
     RenderedCameraNode,
     VisionNode,
     array_to_image,
@@ -57,7 +58,7 @@ def test_vision_node_turns_frames_into_world_poses(graph):
     got = {}
     for i in range(4):
         feeder.create_subscription(PoseStamped, names.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
-    image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, 10)
+    image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, LOCKSTEP_IMAGE_QOS)  # paper_static is lock-step
     frame, _ = render(POSES, [orb_template(i, 30) for i in range(4)], FloorCalibration.for_arena(640, 480, 0.0025),
                       look=Look(noise=4), rng=np.random.default_rng(1))
     stamp = 123_456_789_000

@@ -45,7 +45,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from iocs_agent import names, qos
@@ -60,8 +60,11 @@ from iocs_vision.render import Look, annotate, render
 
 IMAGE_TOPIC = names.CAMERA_IMAGE
 DEBUG_IMAGE_TOPIC = '/vision/debug_image'
-# Lock-step: one frame in flight (the simulator waits for the commands of the frame's tick), none dropped.
-LOCKSTEP_IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
+# Lock-step: one frame in flight (the simulator waits for the commands of the frame's tick), none dropped;
+# latched, so that a vision node that matches after tick 0 was rendered still gets it (else the run
+# waits for tick 0's poses for ever).
+LOCKSTEP_IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 DEFAULT_MARKER_PX = 40  # marker side when neither the parameter nor the robot's body size gives one
