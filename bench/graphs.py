@@ -1,20 +1,23 @@
 #!/usr/bin/env python3
 """Convergence against N for each graph generator (docs/formations.md), in the batch simulator.
 
-Two settings, both with the clipped eq. 21 and the agents' own control law (iocs_sim.batch):
+Two settings, both with the agents' own control law (iocs_sim.batch):
 
-- ``px``: the paper's plane (scenario A's gains, lambda = 1 px, 6 px box, no wheel limits, point
-  robots), desired positions on a circle of radius 200 px around (320, 240) px, starts uniform in
-  [20, 620] x [20, 460] px (method.md 9).
+- ``px``: the paper's plane (scenario A's gains, clipped eq. 21, lambda = 1 px, 6 px box, no wheel
+  limits, point robots), desired positions on a circle of radius 200 px around (320, 240) px, starts
+  uniform in [20, 620] x [20, 460] px (issue 14's setting).
 - ``epuck``: a generated scenario (iocs_agent.generate, base ``epuck_static``): neighbours 0.15 m
-  apart on a circle (or ``--shape``), the arena grown to fit, e-puck wheel saturation in the law and
-  the world, 37 mm bodies that push each other apart, starts anywhere in the arena at least a body
-  diameter apart. Contacts between bodies are counted (there is no safety stage here).
+  (``--spacing``) apart on a circle (or ``--shape``), the arena grown to fit, everything else from the base: the
+  turn-in-place reference, e-puck wheel saturation in the law and the world, 37 mm bodies that push
+  each other apart and the base's safety stage (``--no-safety``: without it, for comparison); starts
+  anywhere in the arena, bodies at least the stage's margin apart. Every run is watched for stalls
+  (iocs_sim.liveness).
 
-Prints the graphs' depth and fan-in/out, then one row per setting, graph and N: converged
+Prints the graphs' depth and fan-in/out, then one row per setting, graph and N: starts, converged
 fraction, median and 90th percentile of the convergence tick, the largest final error of the runs
-that did not converge, and (epuck) the share of runs with a contact, contact events per run and the
-farthest excursion outside the arena. Run with ``nice -n 10``; figures of a shared machine.
+that did not converge, and (epuck) the runs with a contact (smallest body gap <= 1e-6 m), the runs
+with every body inside the arena at every tick, the deadlocks (not converged and stalled at the
+end) and the farthest body excursion. Run with ``nice -n 10``; figures of a shared machine.
 """
 
 from __future__ import annotations
@@ -24,7 +27,6 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -40,47 +42,15 @@ from iocs_agent.formation import (
     named_graph,
     placement_order,
 )
-from iocs_agent.generate import SCENARIOS_DIR, circle_positions, generated_scenario, shape_positions
+from iocs_agent.generate import DEFAULT_SPACING, SCENARIOS_DIR, circle_positions, generated_scenario, shape_positions
 from iocs_agent.scenario import load_scenario, parse_scenario
 from iocs_sim.batch import simulate
+from iocs_sim.liveness import LivenessParams
 from iocs_sim.world import World
 
 NS = (4, 8, 16, 32, 64)
-#: Two bodies closer than this beyond touching count as in contact [m] (the world separates them exactly).
-TOUCH = 1e-4
-
-
-@dataclass(frozen=True)
-class ContactWorld(World):
-    """The simulator's world, also counting body contacts per round (a measurement probe).
-
-    The batch simulator drops converged rounds from its arrays; the rounds that stay are found again
-    by their poses, which it passes back unchanged.
-    """
-
-    rounds: int = 1
-    tally: dict[str, Any] = field(default_factory=dict)
-
-    def move(self, poses: Any, v: Any, omega: Any) -> Any:
-        out = super().move(poses, v, omega)
-        t = self.tally
-        if not t:
-            t.update(ids=np.arange(self.rounds), touching=None, last=None,
-                     events=np.zeros(self.rounds, dtype=int), ever=np.zeros(self.rounds, dtype=bool))
-        poses = np.asarray(poses)
-        if t['last'] is not None and len(poses) != len(t['last']):
-            index = {row.tobytes(): k for k, row in enumerate(t['last'])}
-            keep = np.array([index[row.tobytes()] for row in poses])
-            t['ids'], t['touching'] = t['ids'][keep], t['touching'][keep]
-        n = out.shape[-2]
-        first, second = np.triu_indices(n, 1)
-        gap = np.linalg.norm(out[..., first, :2] - out[..., second, :2], axis=-1)
-        touching = gap < 2 * self.body_radius + TOUCH
-        new = touching if t['touching'] is None else touching & ~t['touching']
-        t['events'][t['ids']] += new.sum(axis=-1)
-        t['ever'][t['ids']] |= touching.any(axis=-1)
-        t['touching'], t['last'] = touching, out
-        return out
+#: A run whose smallest body gap [m] is at most this had a contact (the world pushes touching bodies apart).
+CONTACT_GAP = 1e-6
 
 
 def graph_table(ns: tuple[int, ...], graphs: list[str], shape: str) -> str:
@@ -141,16 +111,41 @@ def run_px(graph: str, n: int, starts: int, ticks: int) -> dict[str, Any]:
     return _summary(result, desired, unit=mpp, unit_name='px')
 
 
-def run_epuck(graph: str, n: int, starts: int, ticks: int, shape: str) -> dict[str, Any]:
-    sc = parse_scenario(generated_scenario(shape, n, graph, 'epuck_static'), base=SCENARIOS_DIR)
+def separated_starts(initial: Any, n: int, rounds: int, separation: float, tries: int = 100_000) -> np.ndarray:
+    """Starts (rounds, N, 3) of ``initial.draw``, robots at least ``separation`` [m] apart.
+
+    ``InitialConditions.draw(min_separation=...)`` redraws the whole formation, which cannot place 64
+    e-pucks on the 1.6 x 1.2 m table (about 20 close pairs per draw); this keeps its draw and moves
+    only the robots that are too close to a new uniform position in the ranges, one at a time.
+    """
+    poses = initial.draw(n, rounds=rounds)
+    rng = np.random.default_rng(initial.seed)
+    (x0, x1), (y0, y1) = initial.x_range, initial.y_range
+    for r in range(rounds):
+        for i in range(1, n):
+            for _ in range(tries):
+                if np.all(np.hypot(*(poses[r, :i, :2] - poses[r, i, :2]).T) >= separation):
+                    break
+                poses[r, i, :2] = rng.uniform(x0, x1), rng.uniform(y0, y1)
+            else:
+                raise ValueError(f'cannot place {n} robots {separation} m apart in the start ranges')
+    return poses
+
+
+def run_epuck(graph: str, n: int, starts: int, ticks: int, shape: str, safety: bool,
+              spacing: float = DEFAULT_SPACING) -> dict[str, Any]:
+    sc = parse_scenario(generated_scenario(shape, n, graph, 'epuck_static', spacing=spacing), base=SCENARIOS_DIR)
     desired = sc.formation.phases[0].desired
-    radius = sc.body_radius
-    world = ContactWorld(sc.control.dt, limits=sc.robot, body_radius=radius, arena=sc.arena, rounds=starts)
-    start = sc.initial.draw(n, rounds=starts, min_separation=2 * radius)
-    result = simulate(sc.control, sc.formation, start, ticks, sc.run.convergence_box, world=world)
+    stage = sc.safety if safety else None
+    separation = 2 * sc.body_radius + (stage.margin if stage is not None else 0.0)
+    start = separated_starts(sc.initial, n, starts, separation)
+    result = simulate(sc.control, sc.formation, start, ticks, sc.run.convergence_box, world=World.of_scenario(sc),
+                      safety=stage, liveness_params=LivenessParams())
     out = _summary(result, desired, unit=0.001, unit_name='mm')
-    out.update(contact_runs=float(world.tally['ever'].mean()), contacts=float(world.tally['events'].mean()),
-               excursion=float(result.excursion.max()), arena=(sc.arena.width, sc.arena.height))
+    out.update(contact_runs=int(np.sum(result.min_gap <= CONTACT_GAP)),
+               inside_runs=int(np.sum(result.body_excursion == 0)),
+               deadlocks=int(np.sum(result.deadlocked)), runs=starts,
+               excursion=float(result.body_excursion.max()), arena=(sc.arena.width, sc.arena.height))
     return out
 
 
@@ -164,15 +159,27 @@ def _summary(result: Any, desired: np.ndarray, unit: float, unit_name: str) -> d
                 stuck_error=float(error[~ok].max()) if (~ok).any() else None, unit=unit_name)
 
 
-def job(args: tuple[str, str, int, int, int, str]) -> tuple[tuple[str, str, int], dict[str, Any], float]:
-    setting, graph, n, starts, ticks, shape = args
+def job(args: tuple[str, str, int, int, int, str, bool, float]) -> tuple[tuple[str, str, int], dict[str, Any], float]:
+    setting, graph, n, starts, ticks, shape, safety, spacing = args
     start = time.monotonic()
-    out = run_px(graph, n, starts, ticks) if setting == 'px' else run_epuck(graph, n, starts, ticks, shape)
+    if setting == 'px':
+        out = run_px(graph, n, starts, ticks)
+    else:
+        out = run_epuck(graph, n, starts, ticks, shape, safety, spacing)
     return (setting, graph, n), out, time.monotonic() - start
 
 
 def fmt(value: float | None, spec: str = '.0f') -> str:
     return '—' if value is None else format(value, spec)
+
+
+def starts_per_n(default: int, overrides: str) -> dict[int, int]:
+    """``'64=8,32=12'`` -> {64: 8, 32: 12}; every other N gets ``default``."""
+    table: dict[int, int] = {}
+    for item in filter(None, overrides.split(',')):
+        n, _, k = item.partition('=')
+        table[int(n)] = int(k)
+    return table
 
 
 def main() -> None:
@@ -182,6 +189,10 @@ def main() -> None:
     parser.add_argument('--settings', default='px,epuck', help='px, epuck or both')
     parser.add_argument('--shape', default='circle', help='shape of the epuck setting (circle, grid, line)')
     parser.add_argument('--starts', type=int, default=20)
+    parser.add_argument('--starts-for', default='', help='fewer (or more) starts for some N: e.g. 64=8,32=12')
+    parser.add_argument('--no-safety', action='store_true',
+                        help='epuck: without the base scenario\'s safety stage (for comparison)')
+    parser.add_argument('--spacing', type=float, default=DEFAULT_SPACING, help='epuck: neighbours this far apart [m]')
     parser.add_argument('--ticks', type=int, default=6000)
     parser.add_argument('--workers', type=int, default=2)
     parser.add_argument('--figure', default=None, help='only draw the graphs for N = 16 into this PNG')
@@ -192,11 +203,13 @@ def main() -> None:
     ns = tuple(int(x) for x in args.ns.split(','))
     graphs = args.graphs.split(',')
     settings = args.settings.split(',')
+    starts = starts_per_n(args.starts, args.starts_for)
     print(graph_table(ns, graphs, 'circle'))
     if args.shape != 'circle':
         print(graph_table(ns, graphs, args.shape))
-    jobs = [(s, g, n, args.starts, args.ticks, args.shape) for s in settings for g in graphs for n in ns]
-    jobs.sort(key=lambda j: -j[2])  # the big ones first, so that the workers finish together
+    jobs = [(s, g, n, starts.get(n, args.starts), args.ticks, args.shape, not args.no_safety, args.spacing)
+            for s in settings for g in graphs for n in ns]
+    jobs.sort(key=lambda j: -j[2] * j[3])  # the big ones first, so that the workers finish together
     begin = time.monotonic()
     done = {}
     with ProcessPoolExecutor(args.workers) as pool:
@@ -207,21 +220,26 @@ def main() -> None:
                   flush=True)
     total = time.monotonic() - begin
     for setting in settings:
-        extra = ' | runs with contact | contacts / run | excursion [m] | arena [m]' if setting == 'epuck' else ''
-        shape = 'circle r = 200 px' if setting == 'px' else f'{args.shape}, 0.15 m spacing'
-        print(f'\n{setting}: {shape}, {args.starts} starts, {args.ticks} ticks')
-        print('| graph | N | converged | median ticks | p90 ticks | worst final error (not converged) '
+        if setting == 'epuck':
+            stage = 'without the safety stage' if args.no_safety else 'with the base scenario\'s safety stage'
+            title = f'{args.shape}, {args.spacing} m spacing, {stage}'
+            extra = ' | contact runs | all bodies inside | deadlocks | max body excursion [m] | arena [m]'
+        else:
+            title, extra = 'circle r = 200 px', ''
+        print(f'\n{setting}: {title}, up to {args.ticks} ticks')
+        print('| graph | N | starts | converged | median ticks | p90 ticks | worst final error (not converged)'
               f'{extra} | wall [s] |')
-        print('|---|---|---|---|---|---|' + ('---|' * 4 if extra else '') + '---|')
+        print('|---|---|---|---|---|---|---|' + ('---|' * 5 if extra else '') + '---|')
         for graph in graphs:
             for n in ns:
                 out, wall = done[(setting, graph, n)]
-                row = (f'| {graph} | {n} | {out["converged"]:.0%} | {fmt(out["median"])} | {fmt(out["p90"])} | '
+                row = (f'| {graph} | {n} | {starts.get(n, args.starts)} | {out["converged"]:.0%} | '
+                       f'{fmt(out["median"])} | {fmt(out["p90"])} | '
                        f'{fmt(out["stuck_error"], ".1f")} {out["unit"] if out["stuck_error"] else ""} |')
                 if setting == 'epuck':
                     w, h = out['arena']
-                    row += (f' {out["contact_runs"]:.0%} | {out["contacts"]:.1f} | {out["excursion"]:.2f} |'
-                            f' {w:.2f} x {h:.2f} |')
+                    row += (f' {out["contact_runs"]} | {out["inside_runs"]} | {out["deadlocks"]} |'
+                            f' {out["excursion"]:.3f} | {w:.2f} x {h:.2f} |')
                 print(row + f' {wall:.0f} |')
     print(f'\n{len(jobs)} configurations in {total:.0f} s wall ({args.workers} workers, nice {os.nice(0)}, '
           f'load {os.getloadavg()[0]:.1f}); figures of a shared, loaded machine')

@@ -124,7 +124,8 @@ def test_bad_requests_are_refused(kwargs, message):
 
 def test_a_metre_base_is_written_in_metres(tmp_path):
     raw = yaml.safe_load((SCENARIOS / 'epuck_static.yaml').read_text())
-    raw.update(units='m', arena={'width': 1.6, 'height': 1.2}, phases=[{'start_tick': 0, 'desired': [[0.8, 0.6]] * 4}])
+    desired = [[0.2 * k + 0.5, 0.6] for k in range(4)]  # bodies apart: the scenario refuses overlapping places
+    raw.update(units='m', arena={'width': 1.6, 'height': 1.2}, phases=[{'start_tick': 0, 'desired': desired}])
     raw['initial'] = {'seed': 3}
     raw['run'] = {**raw['run'], 'convergence_box': 0.015}
     out = generated_scenario('line', 5, 'star', raw, spacing=0.2)
