@@ -53,6 +53,24 @@ def test_truth_is_where_the_marker_is_drawn():
                                        abs=0.02)
 
 
+def test_a_new_print_where_a_freed_one_was_is_drawn_as_itself():
+    # A new array at the memory of one photographed before (as after a test module frees its
+    # prints) must not be drawn with the old one's image: both arrays here share one buffer.
+    buffer = bytearray(600 * 600)  # a black print
+    pose = np.array([[320.0, 240.0, 0.4, 40.0]])
+    first = np.frombuffer(buffer, dtype=np.uint8).reshape(600, 600)
+    frame, truth = photograph([first], pose, PLAIN, np.random.default_rng(0), ink=0.0, paper=255.0)
+    assert ink_centroid(frame, float(frame[0, 0])) == pytest.approx(tuple(truth[0, :2]), abs=0.01)
+    for row in range(600):  # now another print there: its front half white
+        buffer[600 * row + 300:600 * (row + 1)] = bytes([255]) * 300
+    second = np.frombuffer(buffer, dtype=np.uint8).reshape(600, 600)
+    floor = copy.deepcopy(rng := np.random.default_rng(1)).uniform(70, 190)
+    frame, truth = photograph([second], pose, PLAIN, rng, ink=0.0, paper=floor)
+    u, v = ink_centroid(frame, float(frame[0, 0]))
+    a = truth[0, 2]
+    assert (u, v) == pytest.approx((truth[0, 0] - 10 * math.cos(a), truth[0, 1] + 10 * math.sin(a)), abs=0.02)
+
+
 def test_blur_kernels_do_not_move_anything():
     for kernel in (motion_kernel(6.0, 0.7), motion_kernel(5.0, 2.0), disc_kernel(2.0), disc_kernel(1.3)):
         ys, xs = np.mgrid[0:kernel.shape[0], 0:kernel.shape[1]]

@@ -170,17 +170,25 @@ def photograph(markers: list[Frame], poses: NDArray[np.float64], condition: Cond
     return out, truth
 
 
-_DOWNSCALED: dict[tuple[int, tuple[int, ...], int], NDArray[np.float32]] = {}
+_DOWNSCALED: dict[tuple[int, int], tuple[Frame, NDArray[np.float32]]] = {}
 
 
 def _downscaled(marker: Frame, size: int) -> NDArray[np.float32]:
-    """The print box-averaged to ``size`` px [0, 1] (cached: a trial reuses a few sizes)."""
-    key = (marker.__array_interface__['data'][0], marker.shape, size)
-    if key not in _DOWNSCALED:
+    """The print box-averaged to ``size`` px [0, 1] (cached: a trial reuses a few sizes; prints are
+    not modified once photographed).
+
+    The cache holds the print itself, so its id cannot be reused by another array while the entry
+    lives (a key of the data address alone handed a freed print's image to a new array of the
+    same shape: a test saw another marker drawn, 2 px off).
+    """
+    key = (id(marker), size)
+    entry = _DOWNSCALED.get(key)
+    if entry is None or entry[0] is not marker:
         if len(_DOWNSCALED) > 256:
             _DOWNSCALED.clear()
-        _DOWNSCALED[key] = cv2.resize(marker, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-    return _DOWNSCALED[key]
+        scaled = cv2.resize(marker, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+        entry = _DOWNSCALED[key] = (marker, scaled)
+    return entry[1]
 
 
 def _print_onto(frame: NDArray[np.float32], marker: Frame, pose: NDArray[np.float64], ink: float,
