@@ -120,6 +120,16 @@ def test_orb_tracking_finds_every_marker(prints, side):
         assert score.wrong_marker == 0 and score.spurious == 0
 
 
+def test_orb_tracking_of_small_blurred_markers_gives_no_wrong_pose(prints):
+    # 20 px under defocus and motion blur, tracked: a match through a blur model once put agent 1
+    # 13 px off its marker (heading 2.6 rad off, correlation 0.700) in frame 49 of this trial.
+    detector = OrbDetector(6, 20)
+    for name in ('defocus', 'blur'):
+        trial = Trial('orb', 20, 6, CONDITIONS[name], FRAMES, seed=13)
+        score = score_frames(detector.detect, trial_frames(trial, prints['orb']), 20, track=True)
+        assert score.wrong_marker == 0 and score.wrong_heading == 0 and score.spurious == 0, (name, score.summary())
+
+
 @pytest.mark.parametrize('side', [40, 80])
 def test_aruco_on_printed_tags(prints, side):
     detector = ArucoDetector(6)

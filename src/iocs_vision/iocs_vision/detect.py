@@ -186,6 +186,10 @@ class OrbDetector:
             detection must reach (correct ones score 0.8-0.99; the floor and half-seen markers less).
         min_margin: how much better the patch must match its own template at the fitted heading
             than any other agent's template or any other quarter turn.
+        min_blurred_correlation: the correlation a match through a blur model (:data:`BLURS`)
+            must reach: a smeared template also correlates with a marker half on the floor
+            (measured: such wrong poses 0.70-0.73 at 20 px under blur and defocus; correct
+            matches through a blur model 0.75 and more at 20 px, 0.88 and more at 40-80 px).
     """
 
     _PAD = 12  # px of floor around a template, so that ORB finds keypoints at its edges
@@ -196,6 +200,7 @@ class OrbDetector:
 
     def __init__(self, num_agents: int, marker_px: float, roi: float = 3.0, min_inliers: int = 5,
                  ratio: float = 0.8, min_correlation: float = 0.7, min_margin: float = 0.2,
+                 min_blurred_correlation: float = 0.75,
                  template_features: int = 400, window_features: int = 80, levels: int = 4,
                  canonical: int = CANONICAL) -> None:
         if num_agents < 1:
@@ -211,6 +216,7 @@ class OrbDetector:
         self.ratio = ratio
         self.min_correlation = min_correlation
         self.min_margin = min_margin
+        self.min_blurred_correlation = max(min_blurred_correlation, min_correlation)
         self.scale_factor = 1.2
         self.template_features = template_features
         self.window_features = window_features
@@ -472,7 +478,8 @@ class OrbDetector:
         that the comparison is fair (an alignment raises the score of the template it optimises);
         the best aligned entry is the answer, the next one its runner-up. A hypothesis that does
         not reach ``min_correlation`` is tried once more against templates smeared by the motion
-        blur that fits it best (:data:`BLURS`), every template and rival alike.
+        blur that fits it best (:data:`BLURS`), every template and rival alike; that match counts
+        only from ``min_blurred_correlation``.
         """
         sharp = self._identify(image, agent, warp, 0)
         if sharp is not None and sharp[2] >= self.min_correlation:
@@ -482,7 +489,8 @@ class OrbDetector:
         if blur == 0:
             return sharp
         blurred = self._identify(image, agent, start, blur)
-        if blurred is None or (sharp is not None and blurred[2] <= sharp[2]):
+        if blurred is None or blurred[2] < self.min_blurred_correlation or (
+                sharp is not None and blurred[2] <= sharp[2]):
             return sharp
         return blurred
 
