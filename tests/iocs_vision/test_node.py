@@ -13,7 +13,10 @@ from sensor_msgs.msg import Image
 from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_pose, pose_to_msg
 from iocs_agent.scenario import load_scenario
-from iocs_vision.calibration import FloorCalibration
+from iocs_vision.calibration import FloorCalibration, distort_pixels
+from iocs_vision.config import load_camera_config
+from iocs_vision.evaluation import Condition, lens, photograph, printed_markers
+from iocs_vision.markers import main as markers_main
 from iocs_vision.markers import orb_template
 from iocs_vision.node import (
     DEBUG_IMAGE_TOPIC,
@@ -86,6 +89,54 @@ def test_vision_node_turns_frames_into_world_poses(graph):
     frames = vision.frames
     assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, stamp + 1)) or True)
                       and vision.frames > frames)
+
+
+def test_vision_node_undistorts_with_the_lens_of_its_camera_file(graph, tmp_path):
+    # A webcam-like barrel lens (evaluation.lens, k1 = -0.25); the camera file names a calibration
+    # that carries the intrinsics; the frame is the printed markers photographed through that lens.
+    ctx, nodes, executor = graph
+    size = (640, 480)
+    matrix, coeffs = lens(size, -0.25)
+    ideal = FloorCalibration.for_arena(*size, 0.0025)  # the camera behind the lens: 2.5 mm/px
+    world = np.array([[x, y] for x in (0.1, 0.8, 1.5) for y in (0.1, 0.6, 1.1)])
+    seen = distort_pixels(ideal.to_pixels(world), matrix, coeffs)  # surveyed on the distorted image
+    (tmp_path / 'lens_floor.yaml').write_text(
+        f'pixels: {seen.tolist()}\nworld: {world.tolist()}\ncamera_matrix: {matrix.tolist()}\n'
+        f'distortion: {coeffs.tolist()}\nimage_size: [640, 480]\n')
+    (tmp_path / 'camera.yaml').write_text('detector: orb\nsource: topic\ncalibration_file: lens_floor.yaml\n')
+    camera = load_camera_config(tmp_path / 'camera.yaml')
+    assert markers_main(['--agents', '4', '--output', str(tmp_path / 'markers')]) == 0
+    prints = printed_markers(tmp_path / 'markers', 'orb', 4, 50.0)
+    poses = np.array([[0.25, 0.2, 0.3], [1.35, 1.0, -2.0], [1.3, 0.25, 1.5], [0.3, 0.95, 3.0]])  # towards the corners
+    pixel_poses = np.array([[*ideal.pose_to_pixels(pose), 30.0] for pose in poses])  # ideal image, 30 px
+    frame, truth = photograph(prints, pixel_poses, Condition('lens', noise=3.0, distortion=-0.25, scale_jitter=0.0),
+                              np.random.default_rng(6), size)
+    assert np.hypot(*(truth[:, :2] - pixel_poses[:, :2]).T).max() > 8  # the lens moves the markers
+    vision = VisionNode(context=ctx, parameter_overrides=[
+        Parameter('scenario_file', value=str(SCENARIOS / 'paper_static.yaml')),
+        *(Parameter(name, value=value) for name, value in camera.vision_parameters().items())])
+    feeder = rclpy.create_node('feeder', context=ctx)
+    nodes += [vision, feeder]
+    executor.add_node(vision)
+    executor.add_node(feeder)
+    assert vision.calibration.camera_matrix is not None and vision.marker_size_px == 30
+    got = {}
+    for i in range(4):
+        feeder.create_subscription(PoseStamped, names.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
+    image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, 10)
+    assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, 7)) or True) and len(got) == 4)
+    flat = FloorCalibration.from_points(seen, world)  # the same survey without the lens
+    worst_without_lens = 0.0
+    for i, msg in got.items():
+        pose = msg_to_pose(msg)
+        assert pose[:2] == pytest.approx(poses[i, :2], abs=0.002)  # 0.8 px
+        assert abs(np.remainder(pose[2] - poses[i, 2] + np.pi, 2 * np.pi) - np.pi) < 0.05
+        worst_without_lens = max(worst_without_lens, float(np.hypot(*(flat.to_world(truth[i, :2]) - poses[i, :2]))))
+    assert worst_without_lens > 0.01  # without undistortion the same frame would be centimetres off
+    # A frame of another size than the lens was calibrated for is refused, not misread.
+    frames = vision.frames
+    assert vision.process(np.zeros((240, 320), dtype=np.uint8), 8) == {} and vision.frames == frames
+    assert set(vision.process(frame, 9)) == {0, 1, 2, 3} and vision.frames == frames + 1
 
 
 def test_rendered_camera_draws_the_true_poses(graph):
