@@ -127,9 +127,10 @@ def test_every_generator_keeps_the_law_assumptions(points):
 @given(positions)
 def test_geometric_generators_observe_the_nearest_placed_agents(points):
     desired = np.array(points)
+    tie = 1e-7 * float(np.ptp(desired, axis=0).max())  # distances this close count as equal (index order)
     order = placement_by_distance(desired)
     distance_to_leader = np.linalg.norm(desired[list(order)] - desired[0], axis=1)
-    assert np.all(np.diff(distance_to_leader) >= 0)
+    assert np.all(np.diff(distance_to_leader) >= -tie)
     edges = nearest_predecessors_graph(desired)
     for rank, agent in enumerate(order[1:], start=1):
         observed = [j for i, j in edges if i == agent]
@@ -137,7 +138,7 @@ def test_geometric_generators_observe_the_nearest_placed_agents(points):
         placed = [j for j in order[:rank] if j not in observed]
         if placed:
             farthest = max(np.linalg.norm(desired[observed] - desired[agent], axis=1))
-            assert farthest <= min(np.linalg.norm(desired[placed] - desired[agent], axis=1)) + 1e-12
+            assert farthest <= min(np.linalg.norm(desired[placed] - desired[agent], axis=1)) + tie + 1e-12
 
 
 def test_nearest_predecessors_on_a_line():

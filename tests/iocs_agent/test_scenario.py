@@ -414,3 +414,12 @@ def test_a_graph_can_be_named_and_is_generated_from_the_first_phase(graph):
 def test_an_unknown_graph_name_lists_the_known_ones():
     with pytest.raises(ScenarioError, match="graph: unknown graph 'lattice': one of two_predecessor, star"):
         load_scenario(REPO_CONFIG / 'scenarios' / 'circle_6.yaml', ['graph=lattice'])
+
+
+def test_many_robots_are_drawn_apart_even_when_no_whole_draw_is():
+    sc = load_scenario(REPO_CONFIG / 'scenarios' / 'epuck_grid_64.yaml')
+    poses = sc.initial.draw(64, min_separation=0.074)
+    gaps = np.hypot(*(poses[:, None, :2] - poses[None, :, :2]).transpose(2, 0, 1))[np.triu_indices(64, 1)]
+    assert gaps.min() >= 0.074
+    assert np.all((poses[:, 0] >= sc.initial.x_range[0]) & (poses[:, 0] <= sc.initial.x_range[1]))
+    assert np.array_equal(poses, sc.initial.draw(64, min_separation=0.074))  # the same seed, the same start

@@ -63,6 +63,9 @@ class Arena:
     enforce_bounds: bool = False
 
 
+_WHOLE_DRAWS = 10_000  # tries of a whole separated draw, then of one robot's position
+
+
 @dataclass(frozen=True)
 class InitialConditions:
     """How the first poses are chosen: explicit ``poses`` (N, 3), else a seeded uniform draw."""
@@ -73,6 +76,19 @@ class InitialConditions:
     leader_heading: float
     poses: FloatArray | None = None
 
+    def _separated(self, poses: FloatArray, min_separation: float, rng: np.random.Generator) -> FloatArray:
+        """``poses`` with every robot that is too close to one before it redrawn in the ranges (in order)."""
+        out = np.array(poses, dtype=float)
+        for i in range(1, len(out)):
+            for _attempt in range(_WHOLE_DRAWS):
+                if np.all(np.hypot(*(out[:i, :2] - out[i, :2]).T) >= min_separation):
+                    break
+                out[i, 0] = rng.uniform(*self.x_range)
+                out[i, 1] = rng.uniform(*self.y_range)
+            else:
+                raise ScenarioError(f'cannot place {len(out)} robots {min_separation} m apart in the ranges')
+        return out
+
     def draw(self, num_agents: int, rounds: int | None = None, seed: int | None = None,
              min_separation: float = 0.0) -> FloatArray:
         """Initial poses (N, 3), or (rounds, N, 3) when ``rounds`` is given; world frame, m and rad.
@@ -80,20 +96,21 @@ class InitialConditions:
         Positions are uniform in the ranges, headings uniform in [-pi, pi), the leader's heading is
         ``leader_heading``. Explicit ``poses`` are returned as they are (repeated over rounds).
         ``min_separation`` [m] > 0 redraws until no two robots are closer (the paper's point robots
-        may overlap; real ones and their camera markers may not); the default keeps the paper's draw.
+        may overlap; real ones and their camera markers may not); when no whole draw succeeds (many
+        robots) the robots too close are redrawn one by one. The default keeps the paper's draw.
         """
         if min_separation > 0 and self.poses is None:
             rng = np.random.default_rng(self.seed if seed is None else seed)
             out = []
             for _ in range(1 if rounds is None else rounds):
-                for _attempt in range(10_000):
+                for _attempt in range(_WHOLE_DRAWS):
                     candidate = self.draw(num_agents, seed=int(rng.integers(2**31)))
                     gaps = np.linalg.norm(candidate[:, None, :2] - candidate[None, :, :2], axis=-1)
                     if np.all(gaps[np.triu_indices(num_agents, 1)] >= min_separation):
                         out.append(candidate)
                         break
-                else:
-                    raise ScenarioError(f'cannot place {num_agents} robots {min_separation} m apart in the ranges')
+                else:  # many robots: a whole draw is almost never apart; move the ones too close instead
+                    out.append(self._separated(candidate, min_separation, rng))
             return out[0] if rounds is None else np.array(out)
         if self.poses is not None:
             poses = np.array(self.poses, dtype=float)
