@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import processes_mentioning
+from conftest import SCENARIOS, processes_mentioning
 from rosbags.highlevel import AnyReader
 from rtps_sniffer import RtpsSniffer, external_interfaces
 
@@ -64,6 +64,15 @@ def test_free_running_run_converges(scenario_path, tmp_path, domain_id):
     assert '/clock' not in counts
     assert all(counts[f'/agent_{i}/cmd_vel'] > 0 for i in range(4)), counts
     assert processes_mentioning(result.run_dir) == []
+
+
+def test_the_paper_dynamic_scenario_converges_through_its_switch(tmp_path, domain_id):
+    # The paper's faithful eq. 21 sends the leader 16 m out here before it comes back: a plausible
+    # pose for the agents (a bound of 10 arena sizes once stopped this run at tick 71).
+    result = run(SCENARIOS / 'paper_dynamic.yaml', output_dir=tmp_path, domain_id=domain_id, record=False,
+                 progress=quiet)
+    assert result.reason == 'converged', result.reason
+    assert 1 in result.phase_ticks and result.max_excursion_m > 10.0
 
 
 def test_sigint_stops_every_process_and_leaves_a_readable_bag(scenario_path, tmp_path, domain_id, spawn):

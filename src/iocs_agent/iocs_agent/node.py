@@ -57,8 +57,9 @@ _MAX_EARLY_MESSAGES = 10_000
 # Free-running: neighbour messages queued per topic (0.1 s at 50 Hz; a late process lags by at most that).
 NEIGHBOUR_DEPTH = 5
 # Poses farther outside the arena than this many arena sizes are refused as absurd: the paper's faithful
-# eq. 21 sends point robots several metres out, a broken or hostile source sends 1e6 m.
-PLAUSIBLE_MARGIN = 10.0
+# eq. 21 sends point robots without wheel limits up to 267 m out (paper_dynamic, 100 starts in the batch
+# simulator; 10 arena sizes stopped `iocs run paper_dynamic` at tick 71), a broken or hostile source 1e6 m.
+PLAUSIBLE_MARGIN = 1000.0
 
 
 def desired_differs(a: list[tuple[int, Any]], b: list[tuple[int, Any]]) -> bool:
