@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO / 'tests'))
 
 from netns_lab import Lab, MultiHostRun, unavailable  # noqa: E402
 
-from iocs_bringup.processes import claim_domain  # noqa: E402
+from iocs_bringup.processes import reserve_domain  # noqa: E402
 
 PLACEMENT = {'main': (0,), 'h1': (1, 2), 'h2': (3,)}
 CONDITIONS = {
@@ -39,6 +39,7 @@ CONDITIONS = {
     'loss30': {'loss': 0.3},
     'delay20j5': {'delay': 0.02, 'jitter': 0.005},
     'delay50': {'delay': 0.05},
+    'loss10+delay20': {'loss': 0.1, 'delay': 0.02},
     'loss20+delay50': {'loss': 0.2, 'delay': 0.05},
     'partition5s': {'partition': 5.0},
 }
@@ -49,7 +50,7 @@ POLICIES = {
 
 
 def one_run(condition: dict, policy: tuple[str, ...], out: Path) -> dict:
-    with claim_domain() as claim, Lab(list(PLACEMENT)) as lab:
+    with reserve_domain() as claim, Lab(list(PLACEMENT)) as lab:
         faults = {k: v for k, v in condition.items() if k != 'partition'}
         if faults:
             lab.impair(**faults, seed=time.monotonic_ns() % 1000)
@@ -94,7 +95,7 @@ def model(conditions: list[str], runs: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--conditions', default='clean,loss20+delay50,delay50,partition5s',
+    parser.add_argument('--conditions', default='clean,loss10+delay20,loss20+delay50',
                         help=f'comma-separated, of {", ".join(CONDITIONS)}')
     parser.add_argument('--policies', default='after,before')
     parser.add_argument('--runs', type=int, default=3)
