@@ -79,7 +79,7 @@ def test_twenty_percent_loss_and_50_ms_delay_on_every_link_carry_the_run_and_con
     makes that about 1e-8 likely) at the same instants, i.e. the nice-10 processes (agents, simulator,
     and the NFQUEUE delayers every packet between hosts waits in) were starved for hundreds of ms:
     the formation then oscillated to max_ticks (worst error 0.1-7 m), or every robot stood still for
-    5 s and the run ended as a deadlock. That happened at 10 % loss and 20 ms too (1 run of 6 here).
+    5 s and the run ended as a deadlock. That happened at 10 % loss and 20 ms too (1 run of 7 here, a deadlock).
     So the test asserts what holds whatever the load:
 
     - the policy (the same AgentCore, agents on the same hosts) converges under exactly this loss
