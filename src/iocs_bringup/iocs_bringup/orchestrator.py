@@ -76,6 +76,9 @@ EXIT_NOT_CONVERGED = 1
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
 DRAIN_SECONDS = 0.5  # s between the end of a run and stopping its processes, for the recorder
+# A run whose robots stay stalled (iocs_sim.liveness: 5 s without progress or motion) this much longer
+# ends as a deadlock; a shorter stall is only reported (agents that stopped on stale inputs recover).
+DEADLOCK_GRACE_SECONDS = 10.0
 STALL_SECONDS = 5.0  # s without a tick (lock-step) or a pose (free-running) before a run is declared stalled
 START_ATTEMPTS = 5  # calls of /iocs/start before giving up (a lossy network may lose one)
 START_ATTEMPT_SECONDS = 3.0
@@ -91,7 +94,8 @@ class RunResult:
     """What a run gives back, also written as ``summary.json`` in the run directory.
 
     ``reason``: ``converged``, ``max_ticks``, ``wall_timeout``, ``interrupted``, ``deadlock`` (the robots
-    stopped short of the formation: no progress and no motion for ``LivenessParams.window``, e.g. two
+    stopped short of the formation: no progress and no motion for ``LivenessParams.window`` plus
+    ``DEADLOCK_GRACE_SECONDS``, e.g. two
     robots that the safety stage holds facing each other), ``stalled: ...`` (no more poses or ticks
     arrive) or ``error: ...`` (a process failed, or an intruder published). ``stalls``: every tick at
     which the robots were found stalled (from tick 0); ``deadlocked``: still stalled at the end.
@@ -554,10 +558,10 @@ class _Execution:
                 return 'converged' if stop_on_convergence and tracker.converged_tick is not None else 'max_ticks'
             if self._past_the_end(monitor):
                 return 'max_ticks'
-            if stop_on_convergence and tracker.deadlocked:
+            if stop_on_convergence and self._deadlocked_for_good(tracker):
                 window = tracker.liveness.window if tracker.liveness else 0.0
-                self.show(f'{sc.name}: deadlock at tick {tracker.stalled_since}: no progress and no motion for '
-                          f'{window:.0f} s')
+                self.show(f'{sc.name}: deadlock since tick {tracker.stalled_since}: no progress and no motion for '
+                          f'{window + DEADLOCK_GRACE_SECONDS:.0f} s')
                 return 'deadlock'
             self._check_children()
             now = time.monotonic()
@@ -597,6 +601,13 @@ class _Execution:
                 executor.spin_once(timeout_sec=0.0)
             if monitor.received == before:
                 return
+
+    def _deadlocked_for_good(self, tracker: ConvergenceTracker) -> bool:
+        """Stalled, and still stalled ``DEADLOCK_GRACE_SECONDS`` of ticks later: robots that stopped
+        themselves for a while (stale inputs, a network partition) move on before that."""
+        if not tracker.deadlocked or tracker.stalled_since is None or tracker.last is None:
+            return False
+        return (tracker.last.tick - tracker.stalled_since) * self.scenario.control.dt >= DEADLOCK_GRACE_SECONDS
 
     def _past_the_end(self, monitor: MonitorNode) -> bool:
         """Free-running: the wall clock is past the last tick (and the late poses' window): even when the
