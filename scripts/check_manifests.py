@@ -24,6 +24,8 @@ MODULES = {
     'cv2': ('python3-opencv', 'opencv-python-headless'),
     'serial': ('python3-serial', 'pyserial'),
     'matplotlib': ('python3-matplotlib', 'matplotlib'),
+    # Pillow is a dependency of matplotlib (always installed with it from PyPI); apt has its own key.
+    'PIL': ('python3-pil', 'matplotlib'),
     'tqdm': ('python3-tqdm', 'tqdm'),
     'rosbags': ('python3-rosbags-pip', 'rosbags'),
     'mcap': ('python3-mcap-pip', 'mcap'),

@@ -2,7 +2,10 @@
 participants than LOCALHOST discovery matches gets its own discovery server, on the loopback only."""
 
 import contextlib
+import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +54,25 @@ def star_overrides(n: int) -> list[str]:
     return [f'agents={n}', f'phases=[{{start_tick: 0, desired: [{desired}]}}]', f'graph={{edges: [{edges}]}}']
 
 
+CHILD_RUN = '''
+import dataclasses, json, sys
+from iocs_bringup.orchestrator import run
+args = json.loads(sys.argv[1])
+lines = []
+result = run(args['scenario'], args['overrides'], output_dir=args['output'], domain_id=args['domain'],
+             progress=lines.append, startup_timeout=240.0)
+print(json.dumps({'result': dataclasses.asdict(result), 'lines': lines}))
+'''
+
+
+def run_in_child(scenario, overrides, output, domain):
+    """``orchestrator.run`` in a new Python process; returns (RunResult as a dict, progress lines)."""
+    args = json.dumps({'scenario': str(scenario), 'overrides': overrides, 'output': str(output), 'domain': domain})
+    proc = subprocess.run([sys.executable, '-c', CHILD_RUN, args], capture_output=True, text=True, check=True)
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    return out['result'], out['lines']
+
+
 def test_a_run_over_32_participants_starts_a_loopback_discovery_server_and_converges(scenario_path, tmp_path,
                                                                                       domain_id):
     """HEAVY (about 30 Python processes on 2 cores): 29 agent processes + sim + referee + recorder + the
@@ -62,17 +84,18 @@ def test_a_run_over_32_participants_starts_a_loopback_discovery_server_and_conve
         loopback = RtpsSniffer('lo')
     except PermissionError:
         pytest.skip('raw sockets need root')
-    lines: list[str] = []
     with contextlib.ExitStack() as stack:
         for sniffer in [loopback, *sniffers]:
             stack.enter_context(sniffer)
-        result = run(scenario_path, [*star_overrides(n), 'initial.seed=22', 'run.max_ticks=400'],
-                     output_dir=tmp_path, domain_id=domain_id, progress=lines.append, startup_timeout=240.0)
-    assert result.reason == 'converged', (result.reason, lines[-5:])
-    assert 100 <= result.converged_tick <= 200
-    assert len([k for k in result.cpu_seconds if k.startswith('agent')]) == n
+        # In a process of its own: Fast DDS keeps a process's discovery server for good (the orchestrator
+        # refuses a later run with other discovery in the same process), and this pytest process runs on.
+        result, lines = run_in_child(scenario_path, [*star_overrides(n), 'initial.seed=22', 'run.max_ticks=400'],
+                                     tmp_path, domain_id)
+    assert result['reason'] == 'converged', (result['reason'], lines[-5:])
+    assert 100 <= result['converged_tick'] <= 200
+    assert len([k for k in result['cpu_seconds'] if k.startswith('agent')]) == n
     assert n + 4 > LOCALHOST_PARTICIPANT_LIMIT
-    run_dir = Path(result.run_dir)
+    run_dir = Path(result['run_dir'])
     assert any(f'discovery server on 127.0.0.1:{6400 + domain_id}' in line for line in lines), lines[:5]
     log = (run_dir / 'logs' / 'discovery_server.log').read_text()
     assert 'Participant Type:   SERVER' in log and f'UDPv4:[127.0.0.1]:{6400 + domain_id}' in log

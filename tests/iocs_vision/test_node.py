@@ -124,7 +124,7 @@ def test_vision_node_undistorts_with_the_lens_of_its_camera_file(graph, tmp_path
     got = {}
     for i in range(4):
         feeder.create_subscription(PoseStamped, names.pose_topic(i), lambda m, i=i: got.__setitem__(i, m), 10)
-    image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, 10)
+    image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, LOCKSTEP_IMAGE_QOS)  # paper_static is lock-step
     assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, 7)) or True) and len(got) == 4)
     flat = FloorCalibration.from_points(seen, world)  # the same survey without the lens
     worst_without_lens = 0.0

@@ -134,6 +134,22 @@ class RunResult:
         return EXIT_CONVERGED if self.converged else EXIT_NOT_CONVERGED
 
 
+# ROS_DISCOVERY_SERVER of the first run's monitor in this process: Fast DDS reads it once per process, so
+# a later run with another discovery (no server, or another server) would see no node at all.
+_process_discovery: list[str | None] = []
+
+
+def _check_process_discovery(server: str | None) -> None:
+    if not _process_discovery:
+        _process_discovery.append(server)
+    elif _process_discovery[0] != server:
+        def name(s: str | None) -> str:
+            return f'the discovery server {s}' if s else 'simple discovery'
+        raise RunError(f'this Python process already ran a run with {name(_process_discovery[0])}; Fast DDS keeps '
+                       f'that for the process, so a run with {name(server)} must start in a new process '
+                       '(e.g. `iocs run` from the shell)')
+
+
 def _stderr_progress(stream: TextIO) -> Callable[[str], None]:
     tty = stream.isatty()
 
@@ -349,7 +365,9 @@ class _Execution:
             self._start_discovery_server()
             # This process joins the run's graph too (the monitor): same domain and discovery. Fast DDS
             # reads ROS_DISCOVERY_SERVER when the context's participant is made, with its first node.
-            with scoped_environment(self._monitor_environment()):
+            monitor_env = self._monitor_environment()
+            _check_process_discovery(monitor_env.get('ROS_DISCOVERY_SERVER'))
+            with scoped_environment(monitor_env):
                 rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
                 monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
             self._publishers = PublisherWatch(monitor)
