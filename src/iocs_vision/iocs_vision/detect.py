@@ -547,6 +547,14 @@ class OrbDetector:
             self._own_blurred[agent] = np.array(rows)
         return int(np.argmax(self._own_blurred[agent] @ vector))
 
+    def prepare(self) -> None:
+        """Build every blurred template and bank now (else the first blurry frame pays for them: about a
+        second of one core, long enough for a lock-step camera run on a loaded machine to look stalled)."""
+        for blur in range(1, len(BLURS)):
+            self._blurred_bank(blur)
+            for agent in range(len(self.bank) // 4):
+                self._blurred_model(agent, blur)
+
     def _blurred_template(self, agent: int, blur: int, turn: int = 0) -> NDArray[np.float32]:
         template = self.templates[agent] if turn == 0 else np.ascontiguousarray(np.rot90(self.templates[agent], turn))
         return cv2.filter2D(template, -1, _blur_kernel(blur), borderType=cv2.BORDER_REPLICATE)

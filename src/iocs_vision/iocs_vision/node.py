@@ -169,6 +169,7 @@ class VisionNode(Node):
         kind = str(self.get_parameter('detector').value)
         if kind == 'orb':
             self.detector: Any = OrbDetector(self.n, size)
+            self.detector.prepare()
         elif kind == 'aruco':
             self.detector = ArucoDetector(self.n)
         else:
