@@ -20,7 +20,9 @@ from rclpy.node import Node
 
 from iocs_agent.names import full_node_name
 
-UNKNOWN_NAME_GRACE = 5.0  # s a publisher may stay nameless before it counts as a stranger
+# s a publisher may stay nameless before it counts as a stranger: longer than Fast DDS's 20 s lease,
+# because the endpoints of a killed (and restarted) agent linger nameless until their lease ends.
+UNKNOWN_NAME_GRACE = 25.0
 _UNKNOWN = '_NODE_NAME_UNKNOWN_'
 
 
