@@ -36,6 +36,8 @@ class MonitorNode(Node):
         self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last input pose
         self.last_truth_time: float | None = None
         self.received = 0  # true poses handled so far
+        self.handled = 0  # callbacks run so far (any topic)
+        self.newest_tick: int | None = None  # the latest tick of a true pose taken
         self.first_input_time: float | None = None  # when the pose source was first heard
         truth = list(truth_topics) if truth_topics is not None else [names.pose_topic(i) for i in range(n)]
         if len(truth) != n:
@@ -55,6 +57,7 @@ class MonitorNode(Node):
         self._inputs_are_truth = all(names.pose_topic(i) == truth[i] for i in range(n))
 
     def _on_goal(self, msg: FormationGoal) -> None:
+        self.handled += 1
         try:
             msg_to_formation(msg)
         except ValueError as exc:
@@ -70,6 +73,7 @@ class MonitorNode(Node):
                 if now - max(self.last_pose_time.get(i, since), since) > after]
 
     def _on_input(self, agent: int) -> None:
+        self.handled += 1
         now = time.monotonic()
         self.last_pose_time[agent] = now
         if self.first_input_time is None:
@@ -79,6 +83,7 @@ class MonitorNode(Node):
         now = time.monotonic()
         self.last_truth_time = now
         self.received += 1
+        self.handled += 1
         if self._inputs_are_truth:
             self._on_input(agent)
         if self.goal_stamp_ns is None:
@@ -89,8 +94,11 @@ class MonitorNode(Node):
             self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
             return
         tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.tracker.control.dt)
-        if tick < 0 or tick > self.tracker.last_start + self.tracker.max_ticks + LATE_TICKS:
+        if tick < 0:  # taken before the start: a camera that runs before the run does
+            return
+        if tick > self.tracker.last_start + self.tracker.max_ticks + LATE_TICKS:
             self.get_logger().error(f'agent {agent}: ignoring a pose of tick {tick}, outside the run',
                                     throttle_duration_sec=5.0)
             return
+        self.newest_tick = tick if self.newest_tick is None else max(self.newest_tick, tick)
         self.tracker.on_pose(agent, tick, pose)

@@ -85,6 +85,19 @@ START_ATTEMPT_SECONDS = 3.0
 MAX_RESTARTS = 5  # restarts of one process in a run (run(restart=True)) before its death ends the run
 
 
+
+def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float = 0.25) -> None:
+    """Wait up to ``timeout`` s for a callback, then run the monitor's callbacks already waiting, for up
+    to ``budget`` s. (``spin_once`` runs one: a loop that does more between two calls, such as the graph
+    checks, fell seconds behind the poses at start-up on a loaded machine, and the run was taken for stalled.)"""
+    executor.spin_once(timeout_sec=timeout)
+    end = time.monotonic() + budget
+    while time.monotonic() < end:
+        before = monitor.handled
+        executor.spin_once(timeout_sec=0.0)
+        if monitor.handled == before:
+            return
+
 class RunError(RuntimeError):
     """The run could not be started, or a process failed."""
 
@@ -475,7 +488,7 @@ class _Execution:
         deadline = started + timeout
         next_report = time.monotonic() + 10.0
         while True:
-            executor.spin_once(timeout_sec=0.05)
+            spin_some(executor, monitor, 0.05)
             self._check_children()
             self._forward_child_errors()
             missing = expected - set(monitor.get_node_names_and_namespaces())
@@ -542,12 +555,12 @@ class _Execution:
         for attempt in range(1, START_ATTEMPTS + 1):
             deadline = time.monotonic() + START_ATTEMPT_SECONDS
             while not client.service_is_ready() and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
+                spin_some(executor, monitor, 0.05)
                 self._check_children()
             if client.service_is_ready():
                 future = client.call_async(Trigger.Request())
                 while not future.done() and time.monotonic() < deadline:
-                    executor.spin_once(timeout_sec=0.05)
+                    spin_some(executor, monitor, 0.05)
                     self._check_children()
                 if future.done() and future.result() is not None:
                     if not future.result().success:
@@ -568,7 +581,7 @@ class _Execution:
         next_check = t0 + 0.5
         last_tick, last_tick_time = -1, t0
         while True:
-            executor.spin_once(timeout_sec=0.02)
+            spin_some(executor, monitor, 0.02)
             tracker = self.tracker
             if tracker.done and (stop_on_convergence or tracker.out_of_ticks):
                 self._check_publishers()  # a stranger's poses must never make a run "converge"
@@ -594,7 +607,7 @@ class _Execution:
                     self._watch_remote(monitor)
                 stalled = self._stall(monitor, now, t0, last_tick, last_tick_time)
                 if stalled:  # this loop may have been paused itself: judge again on what has arrived meanwhile
-                    self._drain(monitor, executor)
+                    spin_some(executor, monitor, 0.0, budget=2.0)
                     tick = tracker.last.tick if tracker.last else -1
                     if tick != last_tick:
                         last_tick, last_tick_time = tick, time.monotonic()
@@ -607,18 +620,6 @@ class _Execution:
             if now >= next_report:
                 self.show(self._progress_line(now - t0, monitor.silent_agents(now, since=t0)))
                 next_report = now + 1.0
-
-    @staticmethod
-    def _drain(monitor: MonitorNode, executor: Any, budget: float = 2.0) -> None:
-        """Handle the messages already waiting (up to ``budget`` s), so that a pause of this process
-        is not taken for a pause of the robots."""
-        end = time.monotonic() + budget
-        while time.monotonic() < end:
-            before = monitor.received
-            for _ in range(50):
-                executor.spin_once(timeout_sec=0.0)
-            if monitor.received == before:
-                return
 
     def _deadlocked_for_good(self, tracker: ConvergenceTracker) -> bool:
         """Stalled, and still stalled ``DEADLOCK_GRACE_SECONDS`` of ticks later: robots that stopped
@@ -655,9 +656,19 @@ class _Execution:
             return f'no pose of any robot for {now - t0:.0f} s since the start: is {source} working?'
         if silent:
             return f'no pose of agent(s) {", ".join(map(str, silent))} for {limit:.0f} s from {source}'
-        # The first complete tick may take a while after the first pose on a loaded machine.
-        if now - max(last_tick_time, heard) > (limit if last_tick >= 0 else 3 * limit):
-            return f'no complete tick for {limit:.0f} s (last {last_tick}): some robot\'s true pose stopped arriving'
+        if monitor.last_truth_time is None:
+            if now - heard <= 3 * limit:  # the first true pose may take a while on a loaded machine
+                return ''
+            return f'no true pose for {now - heard:.0f} s since the first pose: is the ground truth published?'
+        if now - monitor.last_truth_time > limit:
+            return f'no true pose for {limit:.0f} s: the ground truth stopped arriving'
+        # Judged on the poses' own ticks, not on this process's clock: a monitor seconds behind the poses
+        # (a loaded machine at start-up) is not a stalled run.
+        newest = monitor.newest_tick if monitor.newest_tick is not None else -1
+        behind = (newest - last_tick) * self.scenario.control.dt
+        if behind > (limit if last_tick >= 0 else 3 * limit):
+            return (f'no complete tick for {behind:.0f} s of poses (last {last_tick}): some robot\'s true pose '
+                    'stopped arriving')
         return ''
 
     def _check_children(self) -> None:
