@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from iocs_agent.sensing import nearby_robots, other_robots
+from iocs_agent.sensing import nearby_robots, nearby_robots_of, other_robots
 
 
 def test_other_robots_lists_everyone_but_the_owner_in_order():
@@ -46,3 +46,16 @@ def test_nearby_robots_broadcasts_over_rounds():
         assert np.array_equal(one, nearby[r]) and np.array_equal(one_mask, mask[r])
     with pytest.raises(ValueError, match='poses'):
         nearby_robots(np.zeros((4, 2)), 0.5)
+
+
+def test_one_robots_row_is_exactly_that_row_of_everyones():
+    rng = np.random.default_rng(5)
+    poses = np.concatenate([rng.uniform(0, 1, (7, 2)), rng.uniform(-4, 4, (7, 1))], axis=-1)
+    nearby, mask = nearby_robots(poses, 0.4)
+    for i in range(7):
+        row, row_mask = nearby_robots_of(poses, i, 0.4)
+        assert np.array_equal(row, nearby[i]) and np.array_equal(row_mask, mask[i])
+    with pytest.raises(ValueError, match='agent 7'):
+        nearby_robots_of(poses, 7, 0.4)
+    with pytest.raises(ValueError, match='poses'):
+        nearby_robots_of(poses[None], 0, 0.4)

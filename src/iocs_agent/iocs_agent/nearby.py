@@ -21,7 +21,7 @@ from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_pose, points_to_msg, stamp_to_ns
 from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import Scenario, load_scenario
-from iocs_agent.sensing import nearby_robots, other_robots
+from iocs_agent.sensing import nearby_robots, nearby_robots_of, other_robots
 from iocs_agent.spin import NODE_DEFAULTS, run_node
 
 
@@ -106,9 +106,9 @@ class NearbyNode(Node):
         if not self.out.enabled:
             return
         seen = self.stamps >= stamp - self.max_age_ns
-        nearby, near = nearby_robots(np.where(seen[:, None], self.poses, 0.0), self.out.radius)
-        mask = near[agent] & seen[self.out.others[agent]]
-        self.out.publishers[agent].publish(points_to_msg(nearby[agent][mask], stamp, names.body_frame(agent)))
+        nearby, near = nearby_robots_of(np.where(seen[:, None], self.poses, 0.0), agent, self.out.radius)
+        mask = near & seen[self.out.others[agent]]
+        self.out.publishers[agent].publish(points_to_msg(nearby[mask], stamp, names.body_frame(agent)))
 
 
 def main(args: list[str] | None = None) -> int:

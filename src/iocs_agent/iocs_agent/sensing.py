@@ -47,3 +47,15 @@ def nearby_robots(poses: ArrayLike, sensing_radius: float) -> tuple[FloatArray, 
     z, eta = relative_measurements(poses, np.take(poses, others, axis=-2))
     nearby = np.concatenate((z, eta[..., None]), axis=-1)
     return nearby, in_sensing_range(z, sensing_radius)
+
+
+def nearby_robots_of(poses: ArrayLike, agent: int, sensing_radius: float) -> tuple[FloatArray, BoolArray]:
+    """Row ``agent`` of :func:`nearby_robots` alone, (N-1, 3) and (N-1,), for a pose source that
+    publishes one robot's sensing when that robot's pose arrives (O(N) instead of O(N^2))."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 2 or poses.shape[-1] != 3:
+        raise ValueError(f'poses must be (N, 3), got {poses.shape}')
+    if not 0 <= agent < len(poses):
+        raise ValueError(f'agent {agent} is not one of the {len(poses)} robots')
+    z, eta = relative_measurements(poses[agent], np.delete(poses, agent, axis=0))
+    return np.concatenate((z, eta[..., None]), axis=-1), in_sensing_range(z, sensing_radius)
