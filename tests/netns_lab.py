@@ -25,17 +25,14 @@ import ctypes
 import os
 import shutil
 import signal
-import socket
-import struct
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from rtps_sniffer import ETH_P_ALL, is_rtps
+from rtps_sniffer import RtpsSniffer
 
 HERE = Path(__file__).resolve().parent
 IPTABLES = 'iptables-legacy'
@@ -109,47 +106,10 @@ def in_netns(netns: str) -> Iterator[None]:
         os.close(target)
 
 
-class PortSniffer:
-    """Counts RTPS frames on one interface (optionally only those to or from a port range) in a namespace."""
-
-    def __init__(self, interface: str, netns: str | None = None, ports: range | None = None) -> None:
-        self.interface, self.netns, self.ports = interface, netns, ports
-        self.rtps = 0
-        with in_netns(netns) if netns else contextlib.nullcontext():
-            self._sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(ETH_P_ALL))
-            self._sock.bind((interface, 0))
-        self._sock.settimeout(0.1)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-
-    def __enter__(self) -> PortSniffer:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-        self._sock.close()
-
-    def _matches(self, frame: bytes) -> bool:
-        if not is_rtps(frame):
-            return False
-        if self.ports is None:
-            return True
-        if struct.unpack('!H', frame[12:14])[0] != 0x0800:
-            return False
-        ihl = (frame[14] & 0x0F) * 4
-        src, dst = struct.unpack('!HH', frame[14 + ihl:14 + ihl + 4])
-        return src in self.ports or dst in self.ports
-
-    def _loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                frame = self._sock.recv(65535)
-            except TimeoutError:
-                continue
-            if self._matches(frame):
-                self.rtps += 1
+def netns_sniffer(interface: str, netns: str) -> RtpsSniffer:
+    """An :class:`~rtps_sniffer.RtpsSniffer` on ``interface`` of namespace ``netns``."""
+    with in_netns(netns):
+        return RtpsSniffer(interface)
 
 
 class Lab:

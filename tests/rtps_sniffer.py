@@ -10,10 +10,11 @@ ETH_P_ALL = 0x0003
 
 
 class RtpsSniffer:
-    """Counts UDP datagrams whose payload starts with the RTPS magic, on one interface."""
+    """Counts UDP datagrams whose payload starts with the RTPS magic, on one interface (in the network
+    namespace of the thread that makes it); with ``ports``, only IPv4 datagrams from or to those ports."""
 
-    def __init__(self, interface: str) -> None:
-        self.interface = interface
+    def __init__(self, interface: str, ports: range | None = None) -> None:
+        self.interface, self.ports = interface, ports
         self.rtps = 0
         self.frames = 0
         self._sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(ETH_P_ALL))
@@ -38,8 +39,17 @@ class RtpsSniffer:
             except TimeoutError:
                 continue
             self.frames += 1
-            if is_rtps(frame):
+            if is_rtps(frame) and (self.ports is None or _on_ports(frame, self.ports)):
                 self.rtps += 1
+
+
+def _on_ports(frame: bytes, ports: range) -> bool:
+    """Whether an IPv4 UDP frame comes from or goes to one of ``ports``."""
+    if struct.unpack('!H', frame[12:14])[0] != 0x0800:
+        return False
+    ihl = (frame[14] & 0x0F) * 4
+    src, dst = struct.unpack('!HH', frame[14 + ihl:14 + ihl + 4])
+    return src in ports or dst in ports
 
 
 def is_rtps(frame: bytes) -> bool:

@@ -14,8 +14,8 @@ import time
 
 import pytest
 from conftest import SCENARIOS, processes_mentioning
-from netns_lab import Lab, MultiHostRun, PortSniffer, domain_ports, unavailable
-from rtps_sniffer import external_interfaces
+from netns_lab import Lab, MultiHostRun, domain_ports, netns_sniffer, unavailable
+from rtps_sniffer import RtpsSniffer, external_interfaces
 
 from iocs_bringup.orchestrator import run
 
@@ -52,9 +52,9 @@ def converged(summary: dict) -> bool:
 @needs_lab
 def test_three_hosts_converge_and_nothing_leaves_the_bridge(lab, multihost, domain_id):
     mh = multihost()
-    sniffers = [PortSniffer(i) for i in external_interfaces()]
-    host_loopback = PortSniffer('lo', ports=domain_ports(domain_id))  # the machine's own lo, this run's ports
-    bridge = [PortSniffer(port, lab.switch) for port in lab.ports()]
+    sniffers = [RtpsSniffer(i) for i in external_interfaces()]
+    host_loopback = RtpsSniffer('lo', ports=domain_ports(domain_id))  # the machine's own lo, this run's ports
+    bridge = [netns_sniffer(port, lab.switch) for port in lab.ports()]
     with contextlib.ExitStack() as stack:
         for sniffer in [*sniffers, host_loopback, *bridge]:
             stack.enter_context(sniffer)
