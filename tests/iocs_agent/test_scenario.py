@@ -423,3 +423,13 @@ def test_many_robots_are_drawn_apart_even_when_no_whole_draw_is():
     assert gaps.min() >= 0.074
     assert np.all((poses[:, 0] >= sc.initial.x_range[0]) & (poses[:, 0] <= sc.initial.x_range[1]))
     assert np.array_equal(poses, sc.initial.draw(64, min_separation=0.074))  # the same seed, the same start
+
+
+def test_the_chance_of_a_whole_separated_draw_is_estimated_from_the_discs_it_must_miss():
+    sc = load_scenario(REPO_CONFIG / 'scenarios' / 'epuck_grid_64.yaml')
+    area = np.ptp(sc.initial.x_range) * np.ptp(sc.initial.y_range)
+    disc = np.pi * 0.074 ** 2 / area
+    assert sc.initial._whole_draw_chance(2, 0.074) == pytest.approx(1 - disc)
+    assert sc.initial._whole_draw_chance(3, 0.074) == pytest.approx((1 - disc) * (1 - 2 * disc))
+    assert sc.initial._whole_draw_chance(64, 0.074) < 1e-10  # hopeless: robots are moved one by one at once
+    assert sc.initial._whole_draw_chance(64, 0.0) == 1.0

@@ -89,6 +89,15 @@ class InitialConditions:
                 raise ScenarioError(f'cannot place {len(out)} robots {min_separation} m apart in the ranges')
         return out
 
+    def _whole_draw_chance(self, num_agents: int, min_separation: float) -> float:
+        """About how often a whole uniform draw keeps every robot ``min_separation`` [m] from the others
+        (each robot must miss the discs of the ones before it; edges ignored, so it errs high)."""
+        area = (self.x_range[1] - self.x_range[0]) * (self.y_range[1] - self.y_range[0])
+        if area <= 0:
+            return 1.0
+        disc = math.pi * min_separation ** 2 / area
+        return float(np.prod(np.clip(1.0 - disc * np.arange(num_agents), 0.0, 1.0)))
+
     def draw(self, num_agents: int, rounds: int | None = None, seed: int | None = None,
              min_separation: float = 0.0) -> FloatArray:
         """Initial poses (N, 3), or (rounds, N, 3) when ``rounds`` is given; world frame, m and rad.
@@ -97,13 +106,16 @@ class InitialConditions:
         ``leader_heading``. Explicit ``poses`` are returned as they are (repeated over rounds).
         ``min_separation`` [m] > 0 redraws until no two robots are closer (the paper's point robots
         may overlap; real ones and their camera markers may not); when no whole draw succeeds (many
-        robots) the robots too close are redrawn one by one. The default keeps the paper's draw.
+        robots) the robots too close are redrawn one by one (at once, when a whole draw is hopeless).
+        The default keeps the paper's draw.
         """
         if min_separation > 0 and self.poses is None:
             rng = np.random.default_rng(self.seed if seed is None else seed)
             out = []
+            hopeless = self._whole_draw_chance(num_agents, min_separation) * _WHOLE_DRAWS < 0.1
+            whole_draws = 1 if hopeless else _WHOLE_DRAWS
             for _ in range(1 if rounds is None else rounds):
-                for _attempt in range(_WHOLE_DRAWS):
+                for _attempt in range(whole_draws):
                     candidate = self.draw(num_agents, seed=int(rng.integers(2**31)))
                     gaps = np.linalg.norm(candidate[:, None, :2] - candidate[None, :, :2], axis=-1)
                     if np.all(gaps[np.triu_indices(num_agents, 1)] >= min_separation):
