@@ -36,9 +36,13 @@ def subscriber_qos(mode: str) -> QoSProfile:
 
 
 def command_qos(mode: str) -> QoSProfile:
-    """QoS of ``cmd_vel``: reliable, volatile (a stale command must never reach a late robot)."""
-    depth = _LOCKSTEP_DEPTH if mode == 'lockstep' else 5
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+    """QoS of ``cmd_vel``. Free-running (robots): reliable, volatile, so that a stale command never
+    reaches a late robot. Lock-step (the simulator): reliable and transient local like every other
+    lock-step topic: the simulator starts once *it* sees every agent's publisher, which the agent's
+    writer may not yet know of; a volatile command of tick 0 was then lost and the run waited for ever."""
+    if mode == 'lockstep':
+        return publisher_qos(mode)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
 
 
 GOAL_QOS = QoSProfile(
