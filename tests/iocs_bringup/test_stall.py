@@ -22,7 +22,7 @@ def stall(monitor: Monitor, now: float, last_tick: int, last_tick_time: float = 
 
 def monitor(now: float, newest_tick: int | None) -> Monitor:
     """Poses of four agents heard from t = 1 s until ``now``; the newest in-run tick taken is ``newest_tick``."""
-    return Monitor(first_input_time=1.0, last_truth_time=now, newest_tick=newest_tick,
+    return Monitor(first_input_time=1.0, last_truth_time=now, newest_tick=newest_tick, newest_ticks={},
                    last_pose={i: now for i in range(4)})
 
 
@@ -33,10 +33,13 @@ def test_a_monitor_still_working_through_poses_of_before_the_start_is_not_stalle
 
 def test_poses_that_go_on_without_a_complete_tick_are_a_stall():
     reason = stall(monitor(now=60.0, newest_tick=int(3 * LIMIT / DT) + 10), now=60.0, last_tick=-1)
-    assert reason.startswith('no complete tick for 15 s of poses (last -1)'), reason
-    assert stall(monitor(now=60.0, newest_tick=1000 + int(LIMIT / DT) - 10), now=60.0, last_tick=1000) == ''
-    reason = stall(monitor(now=60.0, newest_tick=1000 + int(LIMIT / DT) + 10), now=60.0, last_tick=1000)
-    assert reason.startswith('no complete tick for 5 s of poses (last 1000)'), reason
+    assert reason.startswith('no complete tick for 15 s of poses (last -1'), reason
+    assert stall(monitor(now=60.0, newest_tick=1000 + int(3 * LIMIT / DT) - 10), now=60.0, last_tick=1000) == ''
+    m = monitor(now=60.0, newest_tick=1000 + int(3 * LIMIT / DT) + 10)
+    m.newest_ticks = {0: 1760, 1: 1000, 2: 1760, 3: 1760}
+    reason = stall(m, now=60.0, last_tick=1000)
+    assert reason.startswith('no complete tick for 15 s of poses (last 1000; newest tick per agent 0: 1760, 1: 1000'), \
+        reason
 
 
 def test_true_poses_that_stop_while_the_inputs_go_on_are_a_stall():

@@ -666,9 +666,12 @@ class _Execution:
         # (a loaded machine at start-up) is not a stalled run.
         newest = monitor.newest_tick if monitor.newest_tick is not None else -1
         behind = (newest - last_tick) * self.scenario.control.dt
-        if behind > (limit if last_tick >= 0 else 3 * limit):
-            return (f'no complete tick for {behind:.0f} s of poses (last {last_tick}): some robot\'s true pose '
-                    'stopped arriving')
+        # Every robot's poses still arrive (else it is silent, above): a tick is incomplete only when a
+        # robot's pose of it is lost, so this takes long (a loaded machine lost bursts of poses here).
+        if behind > 3 * limit:
+            newest = ', '.join(f'{i}: {t}' for i, t in sorted(monitor.newest_ticks.items()))
+            return (f'no complete tick for {behind:.0f} s of poses (last {last_tick}; newest tick per agent '
+                    f'{newest or "none"}): the robots\' true poses no longer arrive together')
         return ''
 
     def _check_children(self) -> None:
