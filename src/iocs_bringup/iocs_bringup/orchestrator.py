@@ -85,7 +85,6 @@ START_ATTEMPT_SECONDS = 3.0
 MAX_RESTARTS = 5  # restarts of one process in a run (run(restart=True)) before its death ends the run
 
 
-
 def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float = 0.25) -> None:
     """Wait up to ``timeout`` s for a callback, then run the monitor's callbacks already waiting, for up
     to ``budget`` s. (``spin_once`` runs one: a loop that does more between two calls, such as the graph
@@ -97,6 +96,7 @@ def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float
         executor.spin_once(timeout_sec=0.0)
         if monitor.handled == before:
             return
+
 
 class RunError(RuntimeError):
     """The run could not be started, or a process failed."""
@@ -669,9 +669,9 @@ class _Execution:
         # Every robot's poses still arrive (else it is silent, above): a tick is incomplete only when a
         # robot's pose of it is lost, so this takes long (a loaded machine lost bursts of poses here).
         if behind > 3 * limit:
-            newest = ', '.join(f'{i}: {t}' for i, t in sorted(monitor.newest_ticks.items()))
+            per_agent = ', '.join(f'{i}: {t}' for i, t in sorted(monitor.newest_ticks.items()))
             return (f'no complete tick for {behind:.0f} s of poses (last {last_tick}; newest tick per agent '
-                    f'{newest or "none"}): the robots\' true poses no longer arrive together')
+                    f'{per_agent or "none"}): the robots\' true poses no longer arrive together')
         return ''
 
     def _check_children(self) -> None:
