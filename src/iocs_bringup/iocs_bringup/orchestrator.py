@@ -88,12 +88,17 @@ MAX_RESTARTS = 5  # restarts of one process in a run (run(restart=True)) before 
 def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float = 0.25) -> None:
     """Wait up to ``timeout`` s for a callback, then run the monitor's callbacks already waiting, for up
     to ``budget`` s. (``spin_once`` runs one: a loop that does more between two calls, such as the graph
-    checks, fell seconds behind the poses at start-up on a loaded machine, and the run was taken for stalled.)"""
-    executor.spin_once(timeout_sec=timeout)
+    checks, fell seconds behind the poses at start-up on a loaded machine, and the run was taken for stalled.)
+
+    Every call passes the same ``timeout``: rclpy keeps the ready entities of one wait only while the
+    arguments stay the same, else it waits again and serves the first ready subscription (agent 0's) first;
+    alternating timeouts starved the other agents' poses (at N = 64 the monitor had agent 0's up to tick
+    1266 and the others' up to about 490)."""
     end = time.monotonic() + budget
+    executor.spin_once(timeout_sec=timeout)
     while time.monotonic() < end:
         before = monitor.handled
-        executor.spin_once(timeout_sec=0.0)
+        executor.spin_once(timeout_sec=timeout)
         if monitor.handled == before:
             return
 
