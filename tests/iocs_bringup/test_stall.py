@@ -22,7 +22,8 @@ def stall(monitor: Monitor, now: float, last_tick: int, last_tick_time: float = 
 
 def monitor(now: float, newest_tick: int | None) -> Monitor:
     """Poses of four agents heard from t = 1 s until ``now``; the newest in-run tick taken is ``newest_tick``."""
-    return Monitor(first_input_time=1.0, last_truth_time=now, newest_tick=newest_tick, newest_ticks={},
+    return Monitor(first_input_time=1.0, last_truth_time=now,
+                   newest_ticks={} if newest_tick is None else dict.fromkeys(range(4), newest_tick),
                    last_pose={i: now for i in range(4)})
 
 

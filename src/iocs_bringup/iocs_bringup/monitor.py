@@ -37,7 +37,6 @@ class MonitorNode(Node):
         self.last_truth_time: float | None = None
         self.received = 0  # true poses handled so far
         self.handled = 0  # callbacks run so far (any topic)
-        self.newest_tick: int | None = None  # the latest tick of a true pose taken
         self.newest_ticks: dict[int, int] = {}  # agent -> the latest tick of its true poses taken
         self.first_input_time: float | None = None  # when the pose source was first heard
         truth = list(truth_topics) if truth_topics is not None else [names.pose_topic(i) for i in range(n)]
@@ -101,6 +100,5 @@ class MonitorNode(Node):
             self.get_logger().error(f'agent {agent}: ignoring a pose of tick {tick}, outside the run',
                                     throttle_duration_sec=5.0)
             return
-        self.newest_tick = tick if self.newest_tick is None else max(self.newest_tick, tick)
         self.newest_ticks[agent] = max(self.newest_ticks.get(agent, tick), tick)
         self.tracker.on_pose(agent, tick, pose)

@@ -669,7 +669,7 @@ class _Execution:
             return f'no true pose for {limit:.0f} s: the ground truth stopped arriving'
         # Judged on the poses' own ticks, not on this process's clock: a monitor seconds behind the poses
         # (a loaded machine at start-up) is not a stalled run.
-        newest = monitor.newest_tick if monitor.newest_tick is not None else -1
+        newest = max(monitor.newest_ticks.values(), default=-1)
         behind = (newest - last_tick) * self.scenario.control.dt
         # Every robot's poses still arrive (else it is silent, above): a tick is incomplete only when a
         # robot's pose of it is lost, so this takes long (a loaded machine lost bursts of poses here).
