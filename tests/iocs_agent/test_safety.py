@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from iocs_agent.kinematics import WheelLimits, twist_to_wheels
-from iocs_agent.safety import SafetyParams, in_sensing_range, safe_command
+from iocs_agent.safety import ESCAPE_MIN_NOMINAL, EscapeState, SafetyParams, in_sensing_range, safe_command
 from iocs_agent.scenario import Arena
 
 BARRIER = SafetyParams(kind='barrier', body_radius=0.037, projection_distance=0.02, margin=0.01, gain=5.0,
@@ -29,10 +29,12 @@ def point(x, y, heading=0.0):
     return np.array([x, y, heading])
 
 
-def filtered(v, omega, obstacles, shared=False, pose=MIDDLE, params=BARRIER, limits=None, arena=ARENA, mask=None):
+def filtered(v, omega, obstacles, shared=False, pose=MIDDLE, params=BARRIER, limits=None, arena=ARENA, mask=None,
+             memory=None):
     obstacles = np.array(obstacles, dtype=float).reshape(-1, 3)
     mask = np.ones(len(obstacles), dtype=bool) if mask is None else np.asarray(mask)
-    return safe_command(params, limits, pose, v, omega, obstacles, mask, shared, arena)
+    return safe_command(params, limits, pose, v, omega, obstacles, mask, shared, arena, memory,
+                        None if memory is None else DT)
 
 
 def test_none_is_exactly_the_identity_even_with_nan_obstacles():
@@ -252,6 +254,8 @@ def assert_conditions_hold(params, pose, v, omega, obstacles, mask, shared):
     ({'margin': float('nan')}, 'margin'), ({'sensing_radius': 0.1}, 'sensing_radius'), ({'gain': 0.0}, 'gain'),
     ({'projection_distance': 0.0}, 'projection_distance'), ({'right_hand_bias': 1.5}, 'right_hand_bias'),
     ({'obstacle_radius': True}, 'obstacle_radius'), ({'wall_margin': '0.01'}, 'wall_margin'),
+    ({'escape_after': -1.0}, 'escape_after'), ({'escape_for': 0.0}, 'escape_for'),
+    ({'escape_speed': 0}, 'escape_speed'),
 ])
 def test_params_are_validated(kwargs, field):
     with pytest.raises(ValueError, match=field):
@@ -295,3 +299,82 @@ def test_the_closed_form_is_the_qp_optimum():
         assert [ux[i], uy[i]] == pytest.approx(ref, abs=1e-9)
         kinds['moved' if changed[i] else 'unchanged'] += 1
     assert min(kinds.values()) > 50, kinds  # every kind of case is exercised
+
+
+# -- liveness: escapes ------------------------------------------------------------------------------
+
+DT = 0.02
+HEAD_ON = [point(0.164, 0.0, math.pi)]  # its controlled point 0.124 m ahead of ours: h = 0, facing us
+
+
+def escape_run(steps, v=0.12, omega=0.0, obstacles=HEAD_ON, params=BARRIER):
+    """The same situation for ``steps`` control steps; the commands and the memory after each."""
+    memory = EscapeState.start()
+    out = []
+    for _ in range(steps):
+        v_safe, omega_safe, info = filtered(v, omega, obstacles, shared=True, params=params, memory=memory)
+        memory = info.escape
+        out.append((float(v_safe), float(omega_safe), bool(info.escaping), memory))
+    return out
+
+
+def test_a_robot_held_still_escapes_along_the_tangent_first_right_then_left():
+    after, duration = BARRIER.escape_steps(DT)
+    assert (after, duration) == (50, 75)  # 1 s and 1.5 s of 0.02 s steps
+    run = escape_run(after + duration + after + duration + 5)
+    held = run[:after]
+    assert all(v == pytest.approx(0.0, abs=1e-12) and omega == pytest.approx(0.0, abs=1e-12) and not e
+               for v, omega, e, _ in held)  # the head-on tie: the stage holds the robot still
+    assert run[after - 1][3].left == duration
+    right = run[after:after + duration]
+    # Along the tangent to the right of the robot ahead: the controlled point moves sideways at
+    # escape_speed, which for v = 0 is a turn in place to the right; never towards the other robot.
+    assert all(e and v == pytest.approx(0.0, abs=1e-12) and omega == pytest.approx(-BARRIER.escape_speed / 0.02)
+               for v, omega, e, _ in right)
+    again = run[after + duration:2 * after + duration]
+    assert all(not e and abs(v) < 1e-12 for v, _, e, _ in again)  # the nominal back, held again
+    left = run[2 * after + duration:2 * (after + duration)]
+    assert all(e and omega == pytest.approx(BARRIER.escape_speed / 0.02) for _, omega, e, _ in left)
+    assert not run[-1][2]
+
+
+def test_no_memory_or_escape_after_zero_never_escapes_and_changes_nothing():
+    plain = filtered(0.12, 0.0, HEAD_ON, shared=True)
+    assert plain[2].escape is None and not plain[2].escaping
+    off = dataclasses.replace(BARRIER, escape_after=0.0)
+    run = escape_run(300, params=off)
+    assert not any(e for _, _, e, _ in run)
+    assert all((v, omega) == (float(plain[0]), float(plain[1])) for v, omega, _, _ in run)
+    with pytest.raises(ValueError, match='dt'):
+        safe_command(BARRIER, None, MIDDLE, 0.1, 0.0, np.zeros((0, 3)), [], [], ARENA, EscapeState.start())
+
+
+def test_an_arriving_robot_or_one_that_still_moves_is_not_held():
+    slow = escape_run(200, v=0.9 * ESCAPE_MIN_NOMINAL)  # the nominal itself nearly zero: arriving
+    assert not any(e for _, _, e, _ in slow) and slow[-1][3].held == 0
+    # Oblique: the stage removes part of the nominal, the rest still moves the robot.
+    oblique = escape_run(200, v=0.12, omega=3.0)
+    assert not any(e for _, _, e, _ in oblique) and np.hypot(oblique[-1][0], 0.02 * oblique[-1][1]) > 0.01
+
+
+def test_escapes_keep_every_condition_and_the_escape_speed():
+    params = dataclasses.replace(BARRIER, walls='point', right_hand_bias=0.5)
+    pose, v, omega, obstacles, mask, shared = random_situations(3000, 3)
+    rng = np.random.default_rng(4)
+    memory = EscapeState(np.zeros(3000, dtype=np.int64), rng.integers(0, 3, 3000), rng.choice([-1.0, 1.0], 3000))
+    safe_v, safe_omega, info = safe_command(params, LIMITS, pose, v, omega, obstacles, mask, shared, ARENA, memory, DT)
+    escaping = info.escaping
+    assert escaping.sum() > 1000 and np.array_equal(escaping, memory.left > 0)  # the walls are always near enough
+    assert np.all(np.hypot(safe_v, 0.02 * safe_omega)[escaping] <= params.escape_speed * (1 + 1e-12))
+    safe = (info.robot_barrier >= 0) & (info.wall_barrier >= 0)
+    for k in np.flatnonzero(safe & escaping)[:300]:
+        assert_conditions_hold(params, pose[k], safe_v[k], safe_omega[k], obstacles[k], mask[k], shared[k])
+    assert np.array_equal(info.escape.left, np.maximum(memory.left - 1, 0))
+    assert np.array_equal(info.escape.side, np.where(memory.left == 1, -memory.side, memory.side))
+    # One robot at a time gives the same commands and memory as the whole batch.
+    for k in range(0, 3000, 97):
+        one = safe_command(params, LIMITS, pose[k], v[k], omega[k], obstacles[k], mask[k], shared[k], ARENA,
+                           EscapeState(memory.held[k], memory.left[k], memory.side[k]), DT)
+        assert one[0] == safe_v[k] and one[1] == safe_omega[k]
+        assert (one[2].escape.held, one[2].escape.left, one[2].escape.side) == (
+            info.escape.held[k], info.escape.left[k], info.escape.side[k])

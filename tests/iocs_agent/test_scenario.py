@@ -433,3 +433,21 @@ def test_the_chance_of_a_whole_separated_draw_is_estimated_from_the_discs_it_mus
     assert sc.initial._whole_draw_chance(3, 0.074) == pytest.approx((1 - disc) * (1 - 2 * disc))
     assert sc.initial._whole_draw_chance(64, 0.074) < 1e-10  # hopeless: robots are moved one by one at once
     assert sc.initial._whole_draw_chance(64, 0.0) == 1.0
+
+
+def test_the_safety_section_is_read_in_the_files_units_escapes_included(scenario_path):
+    raw = raw_of(scenario_path)  # the paper's scenario A, in pixels
+    raw['control']['safety'] = 'barrier'
+    raw['safety'] = {'margin': 4, 'escape_after': 2, 'escape_for': 0.5, 'escape_speed': 10}
+    sc = parse(raw, scenario_path)
+    mpp = sc.metres_per_pixel
+    assert sc.safety.kind == 'barrier' and sc.safety.margin == pytest.approx(4 * mpp)
+    assert (sc.safety.escape_after, sc.safety.escape_for) == (2.0, 0.5)
+    assert sc.safety.escape_speed == pytest.approx(10 * mpp)  # px/s -> m/s
+    raw['safety']['escape_after'] = 0  # never escape: allowed
+    assert parse(raw, scenario_path).safety.escape_after == 0.0
+    for key, value, message in (('escape_for', 0, 'must be positive'), ('escape_after', -1, 'must not be negative'),
+                                ('escape_speed', 'fast', 'must be a number')):
+        bad = {**raw['safety'], key: value}
+        with pytest.raises(ScenarioError, match=f'bad.yaml: safety.{key}: {message}'):
+            parse({**raw, 'safety': bad}, scenario_path)

@@ -71,3 +71,5 @@ def test_distributed_lockstep_equals_batch_with_the_safety_stage(tmp_path, domai
     assert np.abs(safe.poses[..., :2] - unsafe.poses[..., :2]).max() > 0.01
     assert safe.min_gap[0] >= sc.safety.margin and unsafe.min_gap[0] < 1e-6
     assert safe.body_excursion[0] == 0.0
+    # Seed 3 holds a robot still until it escapes (safety.escape_after): memory, not only the filter, agrees.
+    assert safe.escapes[0] >= 1

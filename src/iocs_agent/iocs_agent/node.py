@@ -108,6 +108,7 @@ class AgentNode(Node):
         self._early: list[Callable[[], None]] = []
         self._pending: CommandOut | None = None
         self._stopped = True
+        self._escapes_reported = 0
         self.intruder = ''  # why the robot was stopped for good ('' while every publisher is expected)
         self.expected_publishers = self._expected_publishers(str(self.get_parameter('pose_publishers').value))
 
@@ -229,6 +230,7 @@ class AgentNode(Node):
             self._try_lockstep()
         elif out is not None:
             command, problem = self.core.free_running_command(now, self.stale_after_ns)
+            self._report_escapes()
             if problem:
                 self._stop(problem)
             else:
@@ -284,8 +286,17 @@ class AgentNode(Node):
         assert self.core is not None
         command = self.core.lockstep_command()
         if command is not None:
+            self._report_escapes()
             self._pending = command
             self._flush_command()
+
+    def _report_escapes(self) -> None:
+        assert self.core is not None
+        if self.core.escapes > self._escapes_reported and self.core.safety is not None:
+            self._escapes_reported = self.core.escapes
+            self.get_logger().info(
+                f'safety: held still against the command for {self.core.safety.escape_after:g} s; escaping along '
+                f'the nearest constraint for {self.core.safety.escape_for:g} s (escape {self.core.escapes})')
 
     def _flush_command(self) -> None:
         """Publish the pending command once the simulator's subscription has matched."""

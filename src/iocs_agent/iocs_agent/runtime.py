@@ -26,7 +26,7 @@ from iocs_agent.law import (
     relative_measurements,
     step,
 )
-from iocs_agent.safety import Arena, SafetyKind, SafetyParams, safe_command
+from iocs_agent.safety import Arena, EscapeState, SafetyKind, SafetyParams, safe_command
 
 FloatArray = NDArray[np.float64]
 
@@ -187,6 +187,8 @@ class AgentCore:
         self._latest_nearby: tuple[int, FloatArray] | None = None  # stamp [ns], (M, 3)
         self._latest_proximity: tuple[int, FloatArray] | None = None  # arrival [ns], (M, 3)
         self.braked = 0  # ticks in which the safety stage found no safe command and stopped the robot
+        self.escapes = 0  # escapes begun by the safety stage's liveness rule
+        self._escape = EscapeState.start()
         self.policy = policy or NeighbourPolicy()
         self._pose_history: dict[int, dict[int, FloatArray]] = {j: {} for j in self.neighbours}  # stamp -> pose
         self._state_history: dict[int, dict[int, tuple[FloatArray, float]]] = {j: {} for j in self.neighbours}
@@ -437,8 +439,12 @@ class AgentCore:
         obstacles = np.concatenate((robots, points))
         shared = np.arange(len(obstacles)) < len(robots)
         v_safe, omega_safe, info = safe_command(self.safety, self.params.wheel_limits, own, v, omega, obstacles,
-                                                np.ones(len(obstacles), dtype=bool), shared, self.arena)
+                                                np.ones(len(obstacles), dtype=bool), shared, self.arena,
+                                                self._escape, self.params.dt)
         self.braked += int(info.braked)
+        assert info.escape is not None
+        self.escapes += int(info.escape.left > 0 and self._escape.left == 0)
+        self._escape = info.escape
         return float(v_safe), float(omega_safe)
 
     # -- free-running ------------------------------------------------------------------------

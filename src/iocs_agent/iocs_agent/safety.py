@@ -16,6 +16,11 @@ and the choice of parameters are in ``docs/safety.md``; in short:
 * One QP per robot in its two variables: ``min |u - u_nominal|^2`` over the half-planes, solved
   exactly by enumerating the unconstrained optimum, the projections onto each line and the corners
   of each pair (the optimum of a 2-D QP is one of them), vectorised.
+* Liveness, with state (:class:`EscapeState`): a robot that the stage has held nearly still against
+  a nominal command for ``escape_after`` seconds *escapes*: for ``escape_for`` seconds its target is
+  no longer the nominal but a slide along the tangent of its closest constraint at ``escape_speed``
+  (first to the right, then alternating), still filtered by the same conditions. Continuous
+  tie-breaking alone cannot do this: every continuous rule has nominals that it cuts to zero.
 * No feasible command: brake (``v = omega = 0``). A solution faster than the nominal (only possible
   inside an unsafe set) is scaled down to the nominal speed. Finally the wheel limits: scaling a
   twist by ``s`` in [0, 1] keeps every condition ``a.u <= b`` with ``b >= 0`` (``a.(s u) <= max(0, a.u)``).
@@ -80,6 +85,10 @@ class SafetyParams:
             two robots facing each other pass left side to left side (0: off).
         obstacle_radius: radius given to an obstacle point that does not run the stage (an IR
             reading: a point of the obstacle's surface) [m].
+        escape_after: a robot held nearly still against its nominal command this long escapes [s]
+            (0: never; needs an :class:`EscapeState`).
+        escape_for: how long an escape lasts [s].
+        escape_speed: speed of the controlled point along the tangent during an escape [m/s].
     """
 
     kind: SafetyKind = SafetyKind.NONE
@@ -92,6 +101,9 @@ class SafetyParams:
     walls: WallMode = WallMode.POINT
     right_hand_bias: float = 1.0
     obstacle_radius: float = 0.0
+    escape_after: float = 1.0
+    escape_for: float = 1.5
+    escape_speed: float = 0.03
 
     def __post_init__(self) -> None:
         for name, kind in (('kind', SafetyKind), ('walls', WallMode)):
@@ -103,7 +115,8 @@ class SafetyParams:
                 raise ValueError(f'{name} must be one of {choices}, got {value!r}') from None
         for name, positive in (('body_radius', False), ('margin', False), ('wall_margin', False),
                                ('sensing_radius', True), ('gain', True), ('projection_distance', True),
-                               ('right_hand_bias', False), ('obstacle_radius', False)):
+                               ('right_hand_bias', False), ('obstacle_radius', False), ('escape_after', False),
+                               ('escape_for', True), ('escape_speed', True)):
             _require_number(name, getattr(self, name), positive)
         if self.right_hand_bias > 1.0:
             raise ValueError(f'right_hand_bias must be at most 1, got {self.right_hand_bias!r}')
@@ -117,6 +130,43 @@ class SafetyParams:
     def safe_distance(self) -> float:
         """Distance [m] kept between the controlled points of two robots that both run the stage."""
         return 2.0 * (self.body_radius + self.projection_distance) + self.margin
+
+
+    def escape_steps(self, dt: float) -> tuple[int, int]:
+        """``(escape_after, escape_for)`` in control steps of ``dt`` [s] (escape_after 0: never)."""
+        after = 0 if self.escape_after == 0 else max(1, int(np.ceil(self.escape_after / dt - 1e-9)))
+        return after, max(1, int(np.ceil(self.escape_for / dt - 1e-9)))
+
+
+#: The stage holds a robot *nearly still* when its controlled point moves at most this fraction of
+#: the nominal's speed.
+ESCAPE_STILL = 0.1
+#: Nominals slower than this [m/s] (at the controlled point) never count as held: the robot is arriving.
+ESCAPE_MIN_NOMINAL = 0.002
+
+
+@dataclass(frozen=True)
+class EscapeState:
+    """The stage's memory per robot (leading shape ``S``): how long it has been held, and its escape.
+
+    Attributes:
+        held: consecutive steps in which the stage held the robot nearly still against its nominal.
+        left: steps of the current escape still to go (0: not escaping).
+        side: +1: the current (or next) escape slides to the right of the closest constraint, -1: left.
+    """
+
+    held: IntArray
+    left: IntArray
+    side: FloatArray
+
+    @classmethod
+    def start(cls, shape: tuple[int, ...] = ()) -> EscapeState:
+        """Nobody held, nobody escaping, the first escape to the right."""
+        return cls(np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64), np.ones(shape))
+
+    def take(self, keep: IntArray) -> EscapeState:
+        """The robots of rows ``keep`` of the first axis (the batch retiring finished rounds)."""
+        return EscapeState(self.held[keep], self.left[keep], self.side[keep])
 
 
 def _require_number(name: str, value: object, positive: bool) -> None:
@@ -136,6 +186,8 @@ class SafetyInfo:
         modified: the command differs from the nominal one.
         robot_barrier: smallest ``h`` over sensed robots and obstacle points [m] (inf if none).
         wall_barrier: smallest ``h`` over the arena's edges [m] (inf if walls are off).
+        escaping: the robot is escaping in this step.
+        escape: the memory for the next step (None when none was given).
     """
 
     active: IntArray
@@ -143,6 +195,8 @@ class SafetyInfo:
     modified: BoolArray
     robot_barrier: FloatArray
     wall_barrier: FloatArray
+    escaping: BoolArray
+    escape: EscapeState | None = None
 
 
 class Arena(Protocol):
@@ -177,6 +231,8 @@ def safe_command(
     obstacle_mask: ArrayLike,
     obstacle_shared: ArrayLike,
     arena: Arena | None,
+    escape: EscapeState | None = None,
+    dt: float | None = None,
 ) -> tuple[FloatArray, FloatArray, SafetyInfo]:
     """The command closest to ``(v, omega)`` that keeps the robot's body safe; apply after the NCS.
 
@@ -193,9 +249,12 @@ def safe_command(
         obstacle_shared: the thing is a robot that runs this stage too (S, M): it takes half of the
             pairwise condition; otherwise a point of ``obstacle_radius`` that we avoid alone.
         arena: the field, world frame; None: no walls.
+        escape: the memory of the last step (:meth:`EscapeState.start` at first); None: no escapes.
+        dt: the control step [s], required with ``escape``.
 
     Returns:
-        ``(v, omega, info)``: the safe command [m/s], [rad/s] (S,) and :class:`SafetyInfo`.
+        ``(v, omega, info)``: the safe command [m/s], [rad/s] (S,) and :class:`SafetyInfo`, whose
+        ``escape`` is the memory to pass to the next step.
     """
     v = np.asarray(v, dtype=float)
     omega = np.asarray(omega, dtype=float)
@@ -203,8 +262,11 @@ def safe_command(
     if params.kind is SafetyKind.NONE:
         inf = np.full(shape, np.inf)
         info = SafetyInfo(active=np.zeros(shape, dtype=np.int64), braked=np.zeros(shape, dtype=bool),
-                          modified=np.zeros(shape, dtype=bool), robot_barrier=inf, wall_barrier=inf.copy())
+                          modified=np.zeros(shape, dtype=bool), robot_barrier=inf, wall_barrier=inf.copy(),
+                          escaping=np.zeros(shape, dtype=bool), escape=escape)
         return v, omega, info
+    if escape is not None and dt is None:
+        raise ValueError('safe_command needs dt with an escape state')
     v = np.broadcast_to(v, shape)
     omega = np.broadcast_to(omega, shape)
     ell = params.projection_distance
@@ -224,13 +286,21 @@ def safe_command(
         cut = np.where(r_valid, np.maximum(rx * nx[..., None] + ry * ny[..., None] - rb, 0.0), 0.0)
         tx = nx + params.right_hand_bias * np.sum(cut * ry, axis=-1)
         ty = ny - params.right_hand_bias * np.sum(cut * rx, axis=-1)
+    nominal_speed = np.hypot(nx, ny)
+    cap = nominal_speed
+    escaping = np.zeros(shape, dtype=bool)
+    if escape is not None and params.escape_after > 0:
+        escaping = np.broadcast_to(escape.left > 0, shape) & np.any(valid, axis=-1)
+        if np.any(escaping):
+            tx, ty = _escape_target(params, escape, tx, ty, ax, ay, np.concatenate((r_barrier, w_barrier), axis=-1),
+                                    valid, escaping)
+            cap = np.where(escaping, params.escape_speed, nominal_speed)
 
     ux, uy, feasible, changed = _project(tx, ty, ax, ay, bound, valid)
     ux = np.where(feasible, ux, 0.0)  # brake
     uy = np.where(feasible, uy, 0.0)
     speed = np.hypot(ux, uy)
-    nominal_speed = np.hypot(nx, ny)
-    slower = np.where(speed > nominal_speed, nominal_speed / np.maximum(speed, 1e-300), 1.0)
+    slower = np.where(speed > cap, cap / np.maximum(speed, 1e-300), 1.0)
     changed = changed | (tx != nx) | (ty != ny)
     # Where nothing had to change, the nominal command itself (not its round trip through u).
     v_safe = np.where(changed, ux * slower, v)
@@ -247,8 +317,43 @@ def safe_command(
         modified=(v_safe != v) | (omega_safe != omega),
         robot_barrier=np.min(np.where(r_valid, r_barrier, np.inf), axis=-1, initial=np.inf),
         wall_barrier=np.min(np.where(w_valid, w_barrier, np.inf), axis=-1, initial=np.inf),
+        escaping=escaping,
+        escape=None if escape is None else _remember(params, escape, dt, shape, escaping, nominal_speed,
+                                                     speed * slower),
     )
     return v_safe, omega_safe, info
+
+
+def _escape_target(params: SafetyParams, escape: EscapeState, tx: FloatArray, ty: FloatArray, ax: FloatArray,
+                   ay: FloatArray, barrier: FloatArray, valid: BoolArray,
+                   escaping: BoolArray) -> tuple[FloatArray, FloatArray]:
+    """The target of escaping robots: ``escape_speed`` along the tangent of the closest condition (S,)."""
+    closest = np.argmin(np.where(valid, barrier, np.inf), axis=-1)[..., None]
+    cx = np.take_along_axis(np.broadcast_to(ax, barrier.shape), closest, axis=-1)[..., 0]
+    cy = np.take_along_axis(np.broadcast_to(ay, barrier.shape), closest, axis=-1)[..., 0]
+    norm = np.maximum(np.hypot(cx, cy), 1e-300)
+    # (cx, cy) points into the constraint; (cy, -cx) is its right-hand tangent.
+    side = np.broadcast_to(escape.side, escaping.shape)
+    ex = params.escape_speed * side * cy / norm
+    ey = -params.escape_speed * side * cx / norm
+    return np.where(escaping, ex, tx), np.where(escaping, ey, ty)
+
+
+def _remember(params: SafetyParams, escape: EscapeState, dt: float | None, shape: tuple[int, ...],
+              escaping: BoolArray, nominal_speed: FloatArray, speed: FloatArray) -> EscapeState:
+    """The memory after this step: count the steps held nearly still, start, run and end escapes."""
+    assert dt is not None
+    after, duration = params.escape_steps(dt)
+    left = np.broadcast_to(escape.left, shape)
+    side = np.broadcast_to(escape.side, shape)
+    held_now = (~escaping & (nominal_speed >= ESCAPE_MIN_NOMINAL) & (speed <= ESCAPE_STILL * nominal_speed)
+                & (left == 0))
+    held = np.where(held_now, np.broadcast_to(escape.held, shape) + 1, 0)
+    begin = held_now & (held >= after) & (after > 0)
+    ending = left == 1
+    return EscapeState(held=np.where(begin, 0, held).astype(np.int64),
+                       left=np.where(begin, duration, np.maximum(left - 1, 0)).astype(np.int64),
+                       side=np.where(ending, -side, side).astype(float))
 
 
 def _tolerance(bound: FloatArray) -> FloatArray:

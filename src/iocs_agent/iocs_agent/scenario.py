@@ -201,7 +201,8 @@ _SCHEMA: dict[str, dict[str, bool]] = {
         'control': False, 'robot': True, 'initial': True, 'run': False, 'safety': False,
     },
     'safety': {'margin': False, 'wall_margin': False, 'sensing_radius': False, 'gain': False,
-               'projection_distance': False, 'walls': False, 'right_hand_bias': False, 'obstacle_radius': False},
+               'projection_distance': False, 'walls': False, 'right_hand_bias': False, 'obstacle_radius': False,
+               'escape_after': False, 'escape_for': False, 'escape_speed': False},
     'arena': {'width': True, 'height': True, 'enforce_bounds': False},
     'gains': {'k_theta': True, 'k_p_hat': True, 'k_p': True, 'k_v': True, 'k_omega': True},
     'control': {
@@ -612,6 +613,12 @@ def _read_safety(rd: _Reader, ctl: Mapping[str, Any], top: Mapping[str, Any], in
         values['gain'] = rd.number(raw['gain'], 'safety.gain', positive=True)
     if 'right_hand_bias' in raw:
         values['right_hand_bias'] = rd.number(raw['right_hand_bias'], 'safety.right_hand_bias', non_negative=True)
+    for key, positive in (('escape_after', False), ('escape_for', True)):
+        if key in raw:
+            values[key] = rd.number(raw[key], f'safety.{key}', positive=positive, non_negative=True)
+    if 'escape_speed' in raw:
+        speed = length(raw['escape_speed'], 'safety.escape_speed', positive=True, non_negative=True)
+        values['escape_speed'] = speed
     if 'walls' in raw:
         values['walls'] = rd.choice(raw['walls'], 'safety.walls', [w.value for w in WallMode])
     try:

@@ -32,7 +32,7 @@ from iocs_agent.law import (
     relative_measurements,
     step,
 )
-from iocs_agent.safety import SafetyKind, SafetyParams, safe_command
+from iocs_agent.safety import EscapeState, SafetyKind, SafetyParams, safe_command
 from iocs_agent.sensing import nearby_robots
 from iocs_sim import liveness
 from iocs_sim.world import World, outside_distance
@@ -66,6 +66,7 @@ class BatchResult:
         stalled: with ``liveness``: the run was stalled at its last simulated tick (rounds,), else None.
         first_stall: with ``liveness``: first tick at which the run was stalled, -1 if never (rounds,).
         braked: with ``safety``: robot-ticks in which the safety stage had to brake (rounds,).
+        escapes: with ``safety``: escapes begun by the stage's liveness rule, all robots (rounds,).
     """
 
     converged_tick: IntArray
@@ -84,6 +85,7 @@ class BatchResult:
     stalled: NDArray[np.bool_] | None = None
     first_stall: IntArray | None = None
     braked: IntArray | None = None
+    escapes: IntArray | None = None
 
     @property
     def deadlocked(self) -> NDArray[np.bool_] | None:
@@ -192,6 +194,8 @@ def simulate(
         body_excursion = outside_distance(poses[..., :2], world.arena, margin=radius).max(axis=-1)
     use_safety = safety is not None and safety.kind is not SafetyKind.NONE
     braked = np.zeros(rounds, dtype=np.int64) if use_safety else None
+    escapes = np.zeros(rounds, dtype=np.int64) if use_safety else None
+    escape = EscapeState.start((rounds, n)) if use_safety else None
     stalled = np.zeros(rounds, dtype=bool) if liveness_params else None
     first_stall = np.full(rounds, -1, dtype=np.int64) if liveness_params else None
     watch = None
@@ -214,8 +218,10 @@ def simulate(
         if use_safety:
             nearby, near = nearby_robots(poses, safety.sensing_radius)
             v, omega, info = safe_command(safety, params.wheel_limits, poses, v, omega, nearby, near, True,
-                                          world.arena)
+                                          world.arena, escape, dt)
             braked[active] += info.braked.sum(axis=-1)
+            escapes[active] += ((info.escape.left > 0) & (escape.left == 0)).sum(axis=-1)
+            escape = info.escape
         v, omega = world.saturate(v, omega)  # what the wheels really turn is what counts below
         running = (converged[active] < 0)[:, None]
         turning[active] += np.where(running, np.abs(omega) * dt, 0.0)
@@ -271,6 +277,8 @@ def simulate(
                 mask_b = mask_b[keep]
                 if watch is not None:
                     watch = watch.take(keep)
+                if escape is not None:
+                    escape = escape.take(keep)
                 if lam is not None:
                     params = dataclasses.replace(params, update_step=lam[active][:, None])
     final_poses[active] = poses
@@ -291,4 +299,5 @@ def simulate(
         stalled=stalled,
         first_stall=first_stall,
         braked=braked,
+        escapes=escapes,
     )
