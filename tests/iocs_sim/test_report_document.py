@@ -78,4 +78,4 @@ def test_the_safety_table_goes_into_both_documents_when_it_was_run(tiny, tmp_pat
     assert data['safety'] == json.loads(json.dumps(safety))
     md = path.read_text()
     assert md.index('## C:') < md.index('## Safety') < md.index('## Timings')
-    assert '| clipped eq. 21, no safety stage | 100.0 % | 25.0 % | 2 | 0 (0) | 1200 [1000-1400] | 1.00 |' in md
+    assert '| clipped eq. 21, no safety stage | 100.0 % | 25.0 % | 2 | 0 (0) | - | 1200 [1000-1400] | 1.00 |' in md

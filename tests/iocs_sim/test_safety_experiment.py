@@ -8,9 +8,10 @@ import pytest
 from conftest import REPO
 
 from iocs_agent.scenario import load_scenario
-from iocs_sim.batch import BatchResult
+from iocs_sim.batch import BatchResult, simulate
 from iocs_sim.safety_experiment import (
     CASES,
+    LIVENESS,
     START_GAP,
     VARIANTS,
     SafetyConfig,
@@ -20,7 +21,7 @@ from iocs_sim.safety_experiment import (
     starts,
     summarise,
 )
-from iocs_sim.world import outside_distance
+from iocs_sim.world import World, outside_distance
 
 
 def test_tasks_hold_every_variant_of_every_case_once():
@@ -94,3 +95,18 @@ def test_one_small_row_end_to_end():
     md = '\n'.join(markdown(data))
     assert '### N = 4' in md and '| turn in place + barrier |' in md and '3 random starts' in md
     assert dataclasses.replace(SafetyConfig(REPO / 'config'), cases=('n6',)).tasks()[0][1] == 'n6'
+
+
+def test_escapes_end_a_deadlock_of_the_table():
+    # Start 123 of the N = 6 table (seed 10): the first follower ends up held still beside the parked
+    # leader by the barrier; with escapes off it never moves again, with them it converges.
+    sc = load_scenario(REPO / 'config' / 'scenarios' / 'epuck_circle_6.yaml')
+    start = starts(REPO / 'config', 'n6', 1000, 10)[123:124]
+    world = World.of_scenario(sc)
+    runs = {after: simulate(sc.control, sc.formation, start, 1500, sc.run.convergence_box, world=world,
+                            safety=dataclasses.replace(sc.safety, escape_after=after), liveness_params=LIVENESS)
+            for after in (0.0, sc.safety.escape_after)}
+    stuck, escaped = runs[0.0], runs[sc.safety.escape_after]
+    assert stuck.deadlocked[0] and stuck.escapes[0] == 0
+    assert escaped.converged_tick[0] > 0 and escaped.escapes[0] >= 1 and escaped.first_stall[0] < 0
+    assert escaped.min_gap[0] >= sc.safety.margin and escaped.body_excursion[0] == 0.0

@@ -348,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     p_rep.add_argument('--workers', type=int, default=2, help='processes for the lambda sweep (default 2)')
     p_rep.add_argument('--rounds-c', type=int, help='rounds per N and lambda in the sweep (default 1000)')
     p_rep.add_argument('--rounds-safety', type=int, help='random starts per case of the safety table (default 1000; '
-                                                        'about 1000 s of CPU for 1000)')
+                                                        'about 300 s of CPU for 1000)')
     p_an = sub.add_parser('analyze', help='metrics, figures and an animation of recorded runs')
     p_an.add_argument('bags', nargs='+', metavar='BAG',
                       help='bag directories (or .mcap files, or run directories); each is analysed on its own')

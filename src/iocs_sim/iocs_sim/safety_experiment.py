@@ -56,6 +56,8 @@ VARIANTS: dict[str, tuple[Variant, ...]] = {
         Variant('turn_in_place', 'turn in place, no safety stage', 'turn_in_place', None),
         Variant('barrier_turn_in_place_no_tie', 'turn in place + barrier without the right-hand bias',
                 'turn_in_place', dataclasses.replace(RECOMMENDED, right_hand_bias=0.0)),
+        Variant('barrier_turn_in_place_no_escape', 'turn in place + barrier without escapes',
+                'turn_in_place', dataclasses.replace(RECOMMENDED, escape_after=0.0)),
         Variant('unsafe_faithful', 'faithful eq. 21, no safety stage', 'faithful', None),
     ),
     'paper': (
@@ -100,7 +102,8 @@ class SafetyConfig:
             for variant in VARIANTS[kind]:
                 if self.rows is None or f'{key}/{variant.name}' in self.rows:
                     out.append((str(self.config_dir), key, variant.name, self.rounds, self.ticks, self.seed))
-        slow = ('barrier', 'barrier_turn_in_place', 'barrier_turn_in_place_no_tie', 'unsafe_faithful')
+        slow = ('barrier', 'barrier_turn_in_place_no_escape', 'barrier_turn_in_place', 'barrier_turn_in_place_no_tie',
+                'unsafe_faithful')
         return sorted(out, key=lambda t: (t[2] not in slow, slow.index(t[2]) if t[2] in slow else 0, t[1] != 'n6'))
 
 
@@ -170,6 +173,7 @@ def row_metrics(res: BatchResult, desired_heading: float, dt: float) -> dict[str
                       'median': float(np.median(gaps))},
         'deadlocks': int(np.sum(res.deadlocked)),
         'stalls': int(np.sum(res.first_stall >= 0)),
+        'escapes_per_run': None if res.escapes is None else float(np.mean(res.escapes)),
         'braked_fraction': None if res.braked is None else float(res.braked.sum() / max(1, res.ticks.sum()
                                                                                       * res.turning.shape[-1])),
         'turning_rad_median': float(np.median(res.turning)),
@@ -222,8 +226,10 @@ def markdown(data: dict[str, Any]) -> list[str]:
         f'{cfg["start_gap_m"] * 1000:.0f} mm apart. Stage: control barrier functions on the point '
         f'{rec["projection_distance"] * 1000:.0f} mm ahead of the axle, margin {rec["margin"] * 1000:.0f} mm, '
         f'walls on the {rec["walls"]}, gain {rec["gain"]:g} /s, sensing radius {rec["sensing_radius"]:g} m, '
-        f'right-hand bias {rec["right_hand_bias"]:g} (docs/safety.md). "inside": every body inside the arena at every '
-        f'tick; "contact": runs in which two bodies touched (gap <= {cfg["contact_gap_m"] * 1e6:.0f} um); '
+        f'right-hand bias {rec["right_hand_bias"]:g}, a robot held still for {rec["escape_after"]:g} s escapes '
+        f'along its nearest constraint for {rec["escape_for"]:g} s (docs/safety.md). "inside": every body inside '
+        f'the arena at every tick; "contact": runs in which two bodies touched '
+        f'(gap <= {cfg["contact_gap_m"] * 1e6:.0f} um); '
         f'"deadlocks": runs not converged and stalled at the end (no progress of the worst error by '
         f'{cfg["liveness"]["progress"] * 1000:.0f} mm and no robot moving {cfg["liveness"]["still"] * 1000:.0f} mm '
         f'for {cfg["liveness"]["window"]:g} s), in brackets runs stalled at some time; ratio: median ticks against '
@@ -232,20 +238,22 @@ def markdown(data: dict[str, Any]) -> list[str]:
     ]
     for case in data['cases'].values():
         lines += [f'### {case["title"]}', '',
-                  '| variant | converged | inside | contact runs | deadlocks (stalls) | median ticks [IQR] | ratio | '
-                  'excursion p90 [m] | min gap [mm] | turning [rad] | heading error [rad] | targets |',
-                  '|' + '---|' * 12]
+                  '| variant | converged | inside | contact runs | deadlocks (stalls) | escapes / run | '
+                  'median ticks [IQR] | ratio | excursion p90 [m] | min gap [mm] | turning [rad] | '
+                  'heading error [rad] | targets |',
+                  '|' + '---|' * 13]
         for r in case['rows']:
             iqr = f' [{r["steps_iqr"][0]:.0f}-{r["steps_iqr"][1]:.0f}]' if r['steps_iqr'] else ''
             median = '-' if r['steps_median'] is None else f'{r["steps_median"]:.0f}'
             ratio = '-' if r['ratio_to_unsafe'] is None else f'{r["ratio_to_unsafe"]:.2f}'
+            escapes = '-' if r.get('escapes_per_run') is None else f'{r["escapes_per_run"]:.2f}'
             targets = '-'
             if 'targets' in r:
                 missed = [k for k, ok in r['targets'].items() if not ok]
                 targets = 'all met' if not missed else 'missed: ' + ', '.join(missed)
             lines.append(
                 f'| {r["description"]} | {100 * r["converged"]:.1f} % | {100 * r["inside"]:.1f} % | '
-                f'{r["contact_runs"]} | {r["deadlocks"]} ({r["stalls"]}) | {median}{iqr} | {ratio} | '
+                f'{r["contact_runs"]} | {r["deadlocks"]} ({r["stalls"]}) | {escapes} | {median}{iqr} | {ratio} | '
                 f'{r["excursion_m"]["p90"]:.3f} | {r["min_gap_m"]["min"] * 1000:.1f} | '
                 f'{r["turning_rad_median"]:.1f} | {number(r["heading_error_rad_median"], 2)} | {targets} |')
         lines.append('')
