@@ -343,6 +343,10 @@ def test_bad_sensing_is_refused():
         c.on_nearby(50 * DT_NS, np.zeros((0, 3)))  # lock-step: far ahead of the agent
     with pytest.raises(InputError, match='not finite'):
         c.on_proximity(np.array([[math.nan, 0.0, 0.0]]), 0)
+    for absurd in (c.on_nearby, lambda stamp, points: c.on_proximity(points, stamp)):
+        with pytest.raises(InputError, match='1e\\+06 m away, farther than the plausible region'):
+            absurd(0, np.array([[0.1, 0.0, 0.0], [1e6, 0.0, 0.0]]))
+    c.on_nearby(0, np.array([[2.5, 0.0, 0.0]]))  # far, but on the table's scale: kept (not sensed by the stage)
 
 
 def test_free_running_stale_sensing_stops_the_robot():
@@ -370,3 +374,25 @@ def test_fresh_ir_points_are_avoided_and_old_ones_forgotten():
         speeds.append(command.linear)
     no_points, fresh, old = speeds
     assert no_points > 0.3 and fresh <= 1e-9 and old == no_points
+
+
+def test_a_robot_held_still_escapes_and_a_lost_tick_forgets_the_escape():
+    import dataclasses
+
+    c = leader(safety=dataclasses.replace(BARRIER, right_hand_bias=0.0))
+    head_on = np.array([[0.119, 0.0, math.pi]])  # its controlled point exactly the safe distance ahead: h = 0
+    after, _ = BARRIER.escape_steps(PARAMS.dt)
+
+    def tick(k):
+        c.on_pose(0, k * DT_NS, START)
+        c.on_nearby(k * DT_NS, head_on)
+        return c.lockstep_command()
+
+    held = [tick(k) for k in range(after + 1)]  # the law's first command (tick 0) is zero: held from tick 1
+    assert all(abs(h.linear) < 1e-12 and abs(h.angular) < 1e-12 for h in held) and c.escapes == 1
+    escaping = tick(after + 1)
+    assert abs(escaping.linear) < 1e-12 and escaping.angular < -1.0  # slides right: turns right on the spot
+    c.on_lost(0, (after + 2) * DT_NS)  # the camera missed the robot: stopped, the escape forgotten
+    assert c.lockstep_command().angular == 0.0
+    again = tick(after + 3)
+    assert abs(again.angular) < 1e-12 and c.escapes == 1  # held again, from the start

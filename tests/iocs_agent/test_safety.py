@@ -357,20 +357,35 @@ def test_an_arriving_robot_or_one_that_still_moves_is_not_held():
     assert not any(e for _, _, e, _ in oblique) and np.hypot(oblique[-1][0], 0.02 * oblique[-1][1]) > 0.01
 
 
-def test_escapes_keep_every_condition_and_the_escape_speed():
+def test_escapes_keep_every_condition_and_change_only_escaping_robots():
     params = dataclasses.replace(BARRIER, walls='point', right_hand_bias=0.5)
     pose, v, omega, obstacles, mask, shared = random_situations(3000, 3)
     rng = np.random.default_rng(4)
     memory = EscapeState(np.zeros(3000, dtype=np.int64), rng.integers(0, 3, 3000), rng.choice([-1.0, 1.0], 3000))
     safe_v, safe_omega, info = safe_command(params, LIMITS, pose, v, omega, obstacles, mask, shared, ARENA, memory, DT)
+    plain_v, plain_omega, _ = safe_command(params, LIMITS, pose, v, omega, obstacles, mask, shared, ARENA)
     escaping = info.escaping
-    assert escaping.sum() > 1000 and np.array_equal(escaping, memory.left > 0)  # the walls are always near enough
-    assert np.all(np.hypot(safe_v, 0.02 * safe_omega)[escaping] <= params.escape_speed * (1 + 1e-12))
-    safe = (info.robot_barrier >= 0) & (info.wall_barrier >= 0)
-    for k in np.flatnonzero(safe & escaping)[:300]:
+    outside = (info.robot_barrier >= 0) & (info.wall_barrier >= 0)  # every bound >= 0
+    arriving = np.hypot(v, 0.02 * omega) < ESCAPE_MIN_NOMINAL
+    # Escapes run where one is under way and the robot is not arriving (the walls are always sensed).
+    assert np.array_equal(escaping, (memory.left > 0) & ~arriving)
+    assert (escaping & outside).sum() > 500 and (escaping & ~outside).sum() > 100
+    # Outside every unsafe set: at escape_speed at most, every condition kept, wheel limits included.
+    assert np.all(np.hypot(safe_v, 0.02 * safe_omega)[escaping & outside] <= params.escape_speed * (1 + 1e-12))
+    for k in np.flatnonzero(escaping & outside)[:300]:
         assert_conditions_hold(params, pose[k], safe_v[k], safe_omega[k], obstacles[k], mask[k], shared[k])
-    assert np.array_equal(info.escape.left, np.maximum(memory.left - 1, 0))
-    assert np.array_equal(info.escape.side, np.where(memory.left == 1, -memory.side, memory.side))
+    # Inside one: the conditions' demands, not scaled down (without wheel limits, which may scale any command).
+    free_v, free_omega, _ = safe_command(params, None, pose, v, omega, obstacles, mask, shared, ARENA, memory, DT)
+    for k in np.flatnonzero(escaping & ~outside & ~info.braked)[:300]:
+        assert_conditions_hold(params, pose[k], free_v[k], free_omega[k], obstacles[k], mask[k], shared[k])
+    # Everyone else gets exactly the plain filter's command, inside unsafe sets included.
+    assert np.array_equal(safe_v[~escaping], plain_v[~escaping])
+    assert np.array_equal(safe_omega[~escaping], plain_omega[~escaping])
+    # An escape counts down while it runs and ends at once where it may not run; each end turns the side.
+    running = memory.left > 0
+    assert np.array_equal(info.escape.left, np.where(escaping, memory.left - 1, 0))
+    ended = running & (~escaping | (memory.left == 1))
+    assert np.array_equal(info.escape.side, np.where(ended, -memory.side, memory.side))
     # One robot at a time gives the same commands and memory as the whole batch.
     for k in range(0, 3000, 97):
         one = safe_command(params, LIMITS, pose[k], v[k], omega[k], obstacles[k], mask[k], shared[k], ARENA,
@@ -378,3 +393,25 @@ def test_escapes_keep_every_condition_and_the_escape_speed():
         assert one[0] == safe_v[k] and one[1] == safe_omega[k]
         assert (one[2].escape.held, one[2].escape.left, one[2].escape.side) == (
             info.escape.held[k], info.escape.left[k], info.escape.side[k])
+
+
+def test_a_braked_robot_or_one_inside_an_unsafe_set_is_not_held():
+    # Inside the safe distance (h = -8 mm) and facing the other robot: the filter backs the robot out at
+    # 17 % of the nominal's speed: it moves, it is not held.
+    inside = escape_run(200, obstacles=[point(0.156, 0.0, math.pi)])
+    assert not any(e for _, _, e, _ in inside) and inside[-1][3].held == 0
+    assert all(v < 0 for v, _, _, _ in inside)
+    # No feasible command at all (boxed in between two robots inside the safe distance): braked, not held.
+    boxed = [point(0.156, 0.0, math.pi), point(-0.116, 0.0, 0.0)]
+    braked = escape_run(200, obstacles=boxed)
+    assert all(v == 0 and omega == 0 and not e for v, omega, e, _ in braked) and braked[-1][3].held == 0
+
+
+def test_an_escape_ends_when_the_robot_arrives():
+    after, _ = BARRIER.escape_steps(DT)
+    memory = EscapeState.start()
+    for _ in range(after):
+        memory = filtered(0.12, 0.0, HEAD_ON, shared=True, memory=memory)[2].escape
+    assert memory.left > 0
+    v, omega, info = filtered(0.5 * ESCAPE_MIN_NOMINAL, 0.0, HEAD_ON, shared=True, memory=memory)
+    assert not info.escaping and info.escape.left == 0 and info.escape.side == -1.0

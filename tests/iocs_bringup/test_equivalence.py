@@ -1,6 +1,7 @@
 """Lock-step equivalence: the distributed system (agent processes + sim over DDS) and the batch
 simulator, from the same initial poses, give the same trajectories to <= 1e-9 m at every tick."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -71,5 +72,8 @@ def test_distributed_lockstep_equals_batch_with_the_safety_stage(tmp_path, domai
     assert np.abs(safe.poses[..., :2] - unsafe.poses[..., :2]).max() > 0.01
     assert safe.min_gap[0] >= sc.safety.margin and unsafe.min_gap[0] < 1e-6
     assert safe.body_excursion[0] == 0.0
-    # Seed 3 holds a robot still until it escapes (safety.escape_after): memory, not only the filter, agrees.
-    assert safe.escapes[0] >= 1
+    # Seed 3 holds a robot still until it escapes (safety.escape_after) within these ticks: the memory,
+    # not only the filter, agrees.
+    no_escape = simulate(sc.control, sc.formation, start, TICKS, sc.run.convergence_box, world=world, record=True,
+                         stop_when_converged=False, safety=dataclasses.replace(sc.safety, escape_after=0.0))
+    assert safe.escapes[0] >= 1 and np.abs(safe.poses[..., :2] - no_escape.poses[..., :2]).max() > 0.01

@@ -110,3 +110,8 @@ def test_escapes_end_a_deadlock_of_the_table():
     assert stuck.deadlocked[0] and stuck.escapes[0] == 0
     assert escaped.converged_tick[0] > 0 and escaped.escapes[0] >= 1 and escaped.first_stall[0] < 0
     assert escaped.min_gap[0] >= sc.safety.margin and escaped.body_excursion[0] == 0.0
+    # Beside a start that converges first and retires (the batch keeps the others' memory by row).
+    both = simulate(sc.control, sc.formation, np.concatenate((start, starts(REPO / 'config', 'n6', 1000, 10)[:1])),
+                    1500, sc.run.convergence_box, world=world, safety=sc.safety)
+    assert 0 < both.converged_tick[1] < both.converged_tick[0] == escaped.converged_tick[0]
+    assert both.escapes[0] == escaped.escapes[0]

@@ -296,7 +296,8 @@ class AgentNode(Node):
             self._escapes_reported = self.core.escapes
             self.get_logger().info(
                 f'safety: held still against the command for {self.core.safety.escape_after:g} s; escaping along '
-                f'the nearest constraint for {self.core.safety.escape_for:g} s (escape {self.core.escapes})')
+                f'the nearest constraint for {self.core.safety.escape_for:g} s (escape {self.core.escapes})',
+                throttle_duration_sec=10.0)
 
     def _flush_command(self) -> None:
         """Publish the pending command once the simulator's subscription has matched."""

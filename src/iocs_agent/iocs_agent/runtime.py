@@ -218,6 +218,17 @@ class AgentCore:
         if not np.all(np.isfinite(values)):
             raise InputError(f'{what} is not finite: {values.tolist()}')
 
+    def _check_range(self, points: FloatArray, what: str) -> None:
+        """Sensed things (M, 3) in the body frame may not be farther than the plausible region's diagonal."""
+        region = self.bounds.region
+        if region is None or not len(points):
+            return
+        reach = float(np.hypot(region[2] - region[0], region[3] - region[1]))
+        farthest = float(np.max(np.hypot(points[:, 0], points[:, 1])))
+        if farthest > reach:
+            raise InputError(f'{what}: one is {farthest:.3g} m away, farther than the plausible region '
+                             f'reaches ({reach:.3g} m)')
+
     def _check_position(self, xy: FloatArray, what: str) -> None:
         region = self.bounds.region
         if region is not None and not (region[0] <= xy[0] <= region[2] and region[1] <= xy[1] <= region[3]):
@@ -331,6 +342,7 @@ class AgentCore:
         ``(x [m], y [m], relative heading [rad])`` in the own body frame (see :mod:`iocs_agent.sensing`)."""
         sensed = np.asarray(sensed, dtype=float).reshape(-1, 3)
         self._check_finite(sensed, 'nearby robots')
+        self._check_range(sensed, 'nearby robots')
         tick = self.tick_of(stamp_ns)
         self._check_tick(tick, stamp_ns, now_ns, 'nearby robots')
         if self._latest_nearby is None or stamp_ns >= self._latest_nearby[0]:
@@ -342,6 +354,7 @@ class AgentCore:
         """Obstacle points of the robot's own IR sensors (M, 3) in its body frame, read at ``now_ns``."""
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         self._check_finite(points, 'proximity points')
+        self._check_range(points, 'proximity points')
         self._latest_proximity = (now_ns, points)
 
     def on_state(self, agent: int, tick: int, position_estimate: FloatArray, psi: float,
@@ -399,6 +412,7 @@ class AgentCore:
         if any(j not in slot.poses and j not in slot.lost for j in self.neighbours):
             return None
         if slot.own_lost or slot.lost:
+            self._forget_escape()
             self.stepped_tick = tick
             for old in [k for k in self._ticks if k <= tick]:
                 del self._ticks[old]
@@ -447,6 +461,11 @@ class AgentCore:
         self._escape = info.escape
         return float(v_safe), float(omega_safe)
 
+    def _forget_escape(self) -> None:
+        """A step without the stage (the robot stopped on lost or stale inputs): the stillness it
+        counted and an escape under way belong to a situation that has passed."""
+        self._escape = EscapeState(np.zeros((), dtype=np.int64), np.zeros((), dtype=np.int64), self._escape.side)
+
     # -- free-running ------------------------------------------------------------------------
 
     def free_running_command(self, now_ns: int, max_age_ns: int) -> tuple[CommandOut | None, str]:
@@ -461,6 +480,7 @@ class AgentCore:
             return None, 'no new own pose'
         command, problem = self._free_running_command(now_ns, max_age_ns, own[0])
         if command is None:
+            self._forget_escape()
             self._record_command(now_ns, 0.0, 0.0)
         else:
             self._record_command(now_ns, command.linear, command.angular)

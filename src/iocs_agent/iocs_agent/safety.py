@@ -19,11 +19,14 @@ and the choice of parameters are in ``docs/safety.md``; in short:
 * Liveness, with state (:class:`EscapeState`): a robot that the stage has held nearly still against
   a nominal command for ``escape_after`` seconds *escapes*: for ``escape_for`` seconds its target is
   no longer the nominal but a slide along the tangent of its closest constraint at ``escape_speed``
-  (first to the right, then alternating), still filtered by the same conditions. Continuous
+  (first to the right, then alternating), still filtered by the same conditions, while the nominal
+  is not arriving. Continuous
   tie-breaking alone cannot do this: every continuous rule has nominals that it cuts to zero.
 * No feasible command: brake (``v = omega = 0``). A solution faster than the nominal (only possible
-  inside an unsafe set) is scaled down to the nominal speed. Finally the wheel limits: scaling a
-  twist by ``s`` in [0, 1] keeps every condition ``a.u <= b`` with ``b >= 0`` (``a.(s u) <= max(0, a.u)``).
+  inside an unsafe set) is scaled down to the nominal speed (not an escaping robot's: its target is
+  ``escape_speed`` long, and inside an unsafe set the conditions set the speed). Finally the
+  wheel limits: scaling a twist by ``s`` in [0, 1] keeps every condition ``a.u <= b`` with ``b >= 0``
+  (``a.(s u) <= max(0, a.u)``).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
+MAX_ESCAPE_SECONDS = 3600.0  # escape_after and escape_for beyond an hour are a unit mistake
 _FEASIBLE_TOL = 1e-12  # m/s: a candidate counts as satisfying a condition up to this much
 _PARALLEL_TOL = 1e-9  # |sin| between two condition normals below which they have no corner
 
@@ -118,6 +122,9 @@ class SafetyParams:
                                ('right_hand_bias', False), ('obstacle_radius', False), ('escape_after', False),
                                ('escape_for', True), ('escape_speed', True)):
             _require_number(name, getattr(self, name), positive)
+        for name in ('escape_after', 'escape_for'):
+            if getattr(self, name) > MAX_ESCAPE_SECONDS:
+                raise ValueError(f'{name} must be at most {MAX_ESCAPE_SECONDS:g} s, got {getattr(self, name)!r}')
         if self.right_hand_bias > 1.0:
             raise ValueError(f'right_hand_bias must be at most 1, got {self.right_hand_bias!r}')
         if self.sensing_radius <= self.safe_distance + 2.0 * self.projection_distance:
@@ -290,11 +297,14 @@ def safe_command(
     cap = nominal_speed
     escaping = np.zeros(shape, dtype=bool)
     if escape is not None and params.escape_after > 0:
-        escaping = np.broadcast_to(escape.left > 0, shape) & np.any(valid, axis=-1)
+        escaping = (np.broadcast_to(escape.left > 0, shape) & np.any(valid, axis=-1)
+                    & (nominal_speed >= ESCAPE_MIN_NOMINAL))
         if np.any(escaping):
-            tx, ty = _escape_target(params, escape, tx, ty, ax, ay, np.concatenate((r_barrier, w_barrier), axis=-1),
-                                    valid, escaping)
-            cap = np.where(escaping, params.escape_speed, nominal_speed)
+            barrier = np.concatenate((r_barrier, w_barrier), axis=-1)
+            tx, ty = _escape_target(params, escape, tx, ty, ax, ay, barrier, valid, escaping)
+            # Not capped: outside every unsafe set the optimum is no longer than the target
+            # (escape_speed) anyway; inside one, it is the speed the conditions demand.
+            cap = np.where(escaping, np.inf, nominal_speed)
 
     ux, uy, feasible, changed = _project(tx, ty, ax, ay, bound, valid)
     ux = np.where(feasible, ux, 0.0)  # brake
@@ -318,7 +328,7 @@ def safe_command(
         robot_barrier=np.min(np.where(r_valid, r_barrier, np.inf), axis=-1, initial=np.inf),
         wall_barrier=np.min(np.where(w_valid, w_barrier, np.inf), axis=-1, initial=np.inf),
         escaping=escaping,
-        escape=None if escape is None else _remember(params, escape, dt, shape, escaping, nominal_speed,
+        escape=None if escape is None else _remember(params, escape, dt, shape, escaping, feasible, nominal_speed,
                                                      speed * slower),
     )
     return v_safe, omega_safe, info
@@ -327,10 +337,14 @@ def safe_command(
 def _escape_target(params: SafetyParams, escape: EscapeState, tx: FloatArray, ty: FloatArray, ax: FloatArray,
                    ay: FloatArray, barrier: FloatArray, valid: BoolArray,
                    escaping: BoolArray) -> tuple[FloatArray, FloatArray]:
-    """The target of escaping robots: ``escape_speed`` along the tangent of the closest condition (S,)."""
-    closest = np.argmin(np.where(valid, barrier, np.inf), axis=-1)[..., None]
-    cx = np.take_along_axis(np.broadcast_to(ax, barrier.shape), closest, axis=-1)[..., 0]
-    cy = np.take_along_axis(np.broadcast_to(ay, barrier.shape), closest, axis=-1)[..., 0]
+    """The target of escaping robots (S,): ``escape_speed`` along the tangent of the closest condition
+    (smallest ``h``; measured against the condition the nominal breaks most: as many converged in
+    the N = 6 table with the clipped eq. 21, fewer deadlocks, docs/safety.md)."""
+    ax, ay = np.broadcast_to(ax, barrier.shape), np.broadcast_to(ay, barrier.shape)
+    usable = valid & (np.hypot(ax, ay) > 1e-12)
+    closest = np.argmin(np.where(usable, barrier, np.inf), axis=-1)[..., None]
+    cx = np.take_along_axis(ax, closest, axis=-1)[..., 0]
+    cy = np.take_along_axis(ay, closest, axis=-1)[..., 0]
     norm = np.maximum(np.hypot(cx, cy), 1e-300)
     # (cx, cy) points into the constraint; (cy, -cx) is its right-hand tangent.
     side = np.broadcast_to(escape.side, escaping.shape)
@@ -340,19 +354,25 @@ def _escape_target(params: SafetyParams, escape: EscapeState, tx: FloatArray, ty
 
 
 def _remember(params: SafetyParams, escape: EscapeState, dt: float | None, shape: tuple[int, ...],
-              escaping: BoolArray, nominal_speed: FloatArray, speed: FloatArray) -> EscapeState:
-    """The memory after this step: count the steps held nearly still, start, run and end escapes."""
+              escaping: BoolArray, feasible: BoolArray, nominal_speed: FloatArray, speed: FloatArray) -> EscapeState:
+    """The memory after this step: count the steps held nearly still, start, run and end escapes.
+
+    Held: a feasible command (a braked robot is not held: no command would be safe), a nominal of
+    at least ``ESCAPE_MIN_NOMINAL``, and at most ``ESCAPE_STILL`` of its speed left. An escape ends
+    after its steps, or at once when the robot may not escape in a step (arrived, nothing sensed);
+    each end turns the side of the next one.
+    """
     assert dt is not None
     after, duration = params.escape_steps(dt)
     left = np.broadcast_to(escape.left, shape)
     side = np.broadcast_to(escape.side, shape)
-    held_now = (~escaping & (nominal_speed >= ESCAPE_MIN_NOMINAL) & (speed <= ESCAPE_STILL * nominal_speed)
-                & (left == 0))
+    held_now = (~escaping & feasible & (nominal_speed >= ESCAPE_MIN_NOMINAL)
+                & (speed <= ESCAPE_STILL * nominal_speed) & (left == 0))
     held = np.where(held_now, np.broadcast_to(escape.held, shape) + 1, 0)
     begin = held_now & (held >= after) & (after > 0)
-    ending = left == 1
+    ending = (left > 0) & (~escaping | (left == 1))
     return EscapeState(held=np.where(begin, 0, held).astype(np.int64),
-                       left=np.where(begin, duration, np.maximum(left - 1, 0)).astype(np.int64),
+                       left=np.where(begin, duration, np.where(escaping, left - 1, 0)).astype(np.int64),
                        side=np.where(ending, -side, side).astype(float))
 
 
