@@ -14,9 +14,11 @@ class Monitor(SimpleNamespace):
         return [i for i, t in self.last_pose.items() if now - max(t, since) > after]
 
 
-def stall(monitor: Monitor, now: float, last_tick: int, last_tick_time: float = 0.0, t0: float = 0.0) -> str:
-    scenario = SimpleNamespace(run=SimpleNamespace(mode='free'), control=SimpleNamespace(dt=DT))
-    execution = SimpleNamespace(stall_timeout=LIMIT, rig=SimpleNamespace(camera=False), scenario=scenario)
+def stall(monitor: Monitor, now: float, last_tick: int, last_tick_time: float = 0.0, t0: float = 0.0,
+          mode: str = 'free', last_error: str = '') -> str:
+    scenario = SimpleNamespace(run=SimpleNamespace(mode=mode), control=SimpleNamespace(dt=DT))
+    execution = SimpleNamespace(stall_timeout=LIMIT, rig=SimpleNamespace(camera=False), scenario=scenario,
+                                last_child_error=last_error)
     return _Execution._stall(execution, monitor, now, t0, last_tick, last_tick_time)
 
 
@@ -56,3 +58,14 @@ def test_an_agent_whose_poses_stop_is_named():
     m = monitor(now=60.0, newest_tick=2000)
     m.last_pose[2] = 60.0 - LIMIT - 1
     assert stall(m, now=60.0, last_tick=2000) == 'no pose of agent(s) 2 for 5 s from the pose source'
+
+
+def test_a_lockstep_stall_names_the_last_error_of_the_logs():
+    m = monitor(now=60.0, newest_tick=296)
+    assert stall(m, now=60.0, last_tick=296, last_tick_time=56.0, mode='lockstep') == ''
+    reason = stall(m, now=60.0, last_tick=296, last_tick_time=54.0, mode='lockstep')
+    assert reason == ('no tick for 5 s in lock-step (last complete tick 296): an agent or the simulator stopped '
+                      'answering (see logs/)')
+    error = 'agents_32-63: [ERROR] [agent_56.iocs_agent]: dropped a pose of agent 56: outside the plausible region'
+    reason = stall(m, now=60.0, last_tick=296, last_tick_time=54.0, mode='lockstep', last_error=error)
+    assert reason.endswith(f'(the last error in logs/: {error})'), reason

@@ -358,6 +358,7 @@ class _Execution:
         self.restarts: dict[str, int] = {}
         self._remote_gone: dict[str, float] = {}  # remote node -> time.monotonic() it left the graph
         self.children: list[tuple[ProcessSpec, Child]] = []
+        self.last_child_error = ''  # the newest error line of a child's log, as forwarded to the console
         self.events: list[str] = []
         self.tracker = ConvergenceTracker(scenario.formation, scenario.control, scenario.run.convergence_box,
                                           scenario.run.max_ticks, scenario.arena)
@@ -653,8 +654,9 @@ class _Execution:
         if self.scenario.run.mode == 'lockstep':
             if now - last_tick_time <= limit:
                 return ''
+            where = f'the last error in logs/: {self.last_child_error}' if self.last_child_error else 'see logs/'
             return (f'no tick for {limit:.0f} s in lock-step (last complete tick {last_tick}): an agent or the '
-                    'simulator stopped answering (see logs/)')
+                    f'simulator stopped answering ({where})')
         if heard is None:
             if now - t0 <= 3 * limit:  # a process that starts slowly on a loaded machine
                 return ''
@@ -730,6 +732,7 @@ class _Execution:
         for _, child in self.children:
             for line in child.new_error_lines():
                 self.show(f'{child.name}: {line}')
+                self.last_child_error = f'{child.name}: {line}'
 
     def _progress_line(self, elapsed: float, silent: list[int]) -> str:
         """One status line; names the agents whose input poses stopped."""
