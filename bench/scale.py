@@ -3,7 +3,9 @@
 
 Scenarios of N agents are generated here (:func:`write_scenario`): a circle of N in a px arena large
 enough for it, with the binary-tree-like graph of method.md 9 (agent 1 observes 0, agent i >= 2
-observes (i-1)//2 and i-1; the paper's two-predecessor chain does not converge at N = 64).
+observes (i-1)//2 and i-1; the paper's two-predecessor chain does not converge at N = 64) and the
+clipped eq. 21 (with the faithful one robots loop kilometres away at N = 64, method.md F15, and an
+agent drops its own implausible pose: a lock-step run then stops at that tick).
 
 Sections (``--sections``, default all):
 
@@ -68,7 +70,7 @@ def scenario_dict(n: int, mode: str = 'lockstep', seed: int = 1, max_ticks: int 
         'arena': {'width': side, 'height': side, 'enforce_bounds': False}, 'graph': {'edges': binary_tree_edges(n)},
         'desired_heading': 0.0, 'gains': str(REPO / 'config/gains/table1.yaml'),
         'robot': str(REPO / 'config/robots/epuck.yaml'),
-        'control': {'dt': DT, 'update_step': 1.0, 'iocs': True, 'strategy': 'ncs', 'reference': 'faithful',
+        'control': {'dt': DT, 'update_step': 1.0, 'iocs': True, 'strategy': 'ncs', 'reference': 'clipped',
                     'dead_zone': 1.0e-6, 'nid_offset': 10.0, 'estimate_init': 'own_position',
                     'saturate_commands': False},
         'initial': {'seed': seed, 'x_range': [MARGIN_PX, side - MARGIN_PX], 'y_range': [MARGIN_PX, side - MARGIN_PX],
