@@ -216,3 +216,35 @@ def test_vision_node_keeps_running_when_the_camera_cannot_be_opened(graph, tmp_p
     status = diagnostics[-1].status[0]
     assert status.message.startswith('0 frames') and status.level == status.WARN
     assert {kv.key: kv.value for kv in status.values}['agent_0'] == 'lost'
+
+
+def test_two_publishers_on_the_image_topic_stop_the_poses_until_one_is_left(graph):
+    ctx, nodes, executor = graph
+    vision = VisionNode(context=ctx, parameter_overrides=[
+        Parameter('scenario_file', value=str(SCENARIOS / 'epuck_static.yaml'))])  # free-running
+    feeder, stray = rclpy.create_node('feeder', context=ctx), rclpy.create_node('stray', context=ctx)
+    nodes += [vision, feeder, stray]
+    for node in nodes:
+        executor.add_node(node)
+    got = []
+    for i in range(4):
+        feeder.create_subscription(PoseStamped, names.pose_topic(i), got.append, 10)
+    image_pub = feeder.create_publisher(Image, IMAGE_TOPIC, 10)
+    stray_pub = stray.create_publisher(Image, IMAGE_TOPIC, 10)
+    sc = load_scenario(SCENARIOS / 'epuck_static.yaml')
+    size = vision.marker_size_px
+    frame, _ = render(POSES, [orb_template(i, size) for i in range(4)], vision.calibration,
+                      look=Look(noise=4), rng=np.random.default_rng(1))
+    assert sc.run.mode == 'free'
+    assert spin_until(executor, lambda: vision.count_publishers(IMAGE_TOPIC) == 2)
+    vision.check_image_publishers()
+    assert vision.image_conflict and vision.image_publishers == 2
+    frames = vision.frames
+    assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, 1)) or True)
+                      and vision.frames > frames + 3)
+    assert got == []  # frames processed, no pose sent
+    stray.destroy_publisher(stray_pub)
+    assert spin_until(executor, lambda: vision.count_publishers(IMAGE_TOPIC) == 1)
+    vision.check_image_publishers()
+    assert not vision.image_conflict
+    assert spin_until(executor, lambda: (image_pub.publish(array_to_image(frame, 2)) or True) and len(got) >= 4)

@@ -188,8 +188,13 @@ class VisionNode(Node):
         self.latency_ms = float('nan')
         self._stop = threading.Event()
         source = str(self.get_parameter('source').value)
+        # With frames from a topic: the number of its publishers, checked every second. Two cameras (or
+        # a stray replay) on one topic would interleave their frames and send poses of either scene.
+        self.image_topic = str(self.get_parameter('image_topic').value) if source == 'topic' else ''
+        self.image_publishers = 0
+        self.image_conflict = False
         if source == 'topic':
-            self.create_subscription(Image, str(self.get_parameter('image_topic').value), self._on_image,
+            self.create_subscription(Image, self.image_topic, self._on_image,
                                      LOCKSTEP_IMAGE_QOS if self.lockstep
                                      else image_qos(str(self.get_parameter('image_reliability').value)))
         else:
@@ -206,7 +211,9 @@ class VisionNode(Node):
         except ValueError as exc:
             self.get_logger().error(f'bad frame: {exc}', throttle_duration_sec=5.0)
             return {}
-        hits = self.detector.detect(frame, self.predictions)
+        # Frames of more than one camera: nothing is found (free-running, the robots stop on stale poses;
+        # lock-step, every robot is reported lost and commands a stop).
+        hits = {} if self.image_conflict else self.detector.detect(frame, self.predictions)
         self.predictions = {i: (h.u, h.v) for i, h in hits.items()}
         poses = {agent: self.calibration.pose_to_world(hit.u, hit.v, hit.heading) for agent, hit in hits.items()}
         if self.nearby.enabled:  # the robots seen in this frame, before their poses
@@ -262,7 +269,23 @@ class VisionNode(Node):
             capture.release()
             self._stop.wait(1.0)
 
+    def check_image_publishers(self) -> None:
+        """Stop sending poses while the image topic has more than one publisher, and say so."""
+        if not self.image_topic:
+            return
+        self.image_publishers = self.count_publishers(self.image_topic)
+        conflict = self.image_publishers > 1
+        if conflict and not self.image_conflict:
+            names_ = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                            for i in self.get_publishers_info_by_topic(self.image_topic))
+            self.get_logger().error(f'{self.image_publishers} publishers on {self.image_topic} ({", ".join(names_)}): '
+                                    'frames of two sources would mix; no poses until one is left')
+        elif self.image_conflict and not conflict:
+            self.get_logger().info(f'one publisher on {self.image_topic} again: poses resume')
+        self.image_conflict = conflict
+
     def _diagnostics(self) -> None:
+        self.check_image_publishers()
         frames = self.frames - self._reported_frames
         found = self.found_count - self._reported_found
         self._reported_frames, self._reported_found = self.frames, self.found_count.copy()
@@ -274,10 +297,14 @@ class VisionNode(Node):
                    for reason, count in sorted(self.detector.dropped.items())]
         status.values = [KeyValue(key='latency_ms', value=f'{self.latency_ms:.2f}'),
                          KeyValue(key='frames', value=str(frames))] + dropped + [
+            KeyValue(key='image_publishers', value=str(self.image_publishers))] * bool(self.image_topic) + [
             KeyValue(key=f'agent_{i}', value='found' if i in self.predictions else 'lost') for i in range(self.n)] + [
             KeyValue(key=f'agent_{i}_found_fraction', value=f'{found[i] / max(frames, 1):.3f}') for i in range(self.n)]
         if len(self.predictions) < self.n:
             status.level = DiagnosticStatus.WARN
+        if self.image_conflict:
+            status.level = DiagnosticStatus.ERROR
+            status.message += f'; {self.image_publishers} publishers on {self.image_topic}: no poses sent'
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(msg)
