@@ -203,7 +203,7 @@ graph:
 desired_heading: 0.0
 gains: ../gains/table1.yaml
 robot: ../robots/epuck.yaml
-control: {dt: 0.02, update_step: 1.0, iocs: true, strategy: ncs, reference: turn_in_place, dead_zone: 1.0e-06, nid_offset: 10.0,
+control: {dt: 0.02, update_step: 1.0, iocs: true, strategy: ncs, reference: turn_in_place, dead_zone: 0.6, nid_offset: 10.0,
   estimate_init: own_position, saturate_commands: true, safety: barrier}
 initial:
   seed: 1

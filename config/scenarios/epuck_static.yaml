@@ -19,7 +19,7 @@ control:
   iocs: true
   strategy: ncs
   reference: turn_in_place       # not the paper's eq. 21: turns on the spot for a target behind (docs/safety.md)
-  dead_zone: 1.0e-6
+  dead_zone: 0.6                # px (1.5 mm): a parked robot stands still instead of turning on camera noise (docs/safety.md)
   nid_offset: 10.0
   estimate_init: own_position
   saturate_commands: true       # the agents command what the wheels can do

@@ -128,6 +128,7 @@ def test_a_metre_base_is_written_in_metres(tmp_path):
     raw.update(units='m', arena={'width': 1.6, 'height': 1.2}, phases=[{'start_tick': 0, 'desired': desired}])
     raw['initial'] = {'seed': 3}
     raw['run'] = {**raw['run'], 'convergence_box': 0.015}
+    raw['control'] = {**raw['control'], 'dead_zone': 0.0015}  # the base's 0.6 px
     out = generated_scenario('line', 5, 'star', raw, spacing=0.2)
     assert out['units'] == 'm'
     assert sorted(x for x, _ in out['phases'][0]['desired']) == pytest.approx([0.4, 0.6, 0.8, 1.0, 1.2])
