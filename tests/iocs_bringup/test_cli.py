@@ -32,3 +32,9 @@ def test_remote_agents_cannot_reach_a_loopback_discovery_server(capsys):
     code = main(['run', 'paper_static', '--discovery', 'server', '--remote-agents', 'pi-a:1', '--no-record'])
     assert code == 2
     assert 'give --interface IF' in capsys.readouterr().err
+
+
+def test_a_negative_seed_is_refused_like_the_scenario_value(capsys):
+    code = main(['run', 'paper_static', '--seed', '-3', '--no-record'])
+    assert code == 2
+    assert 'initial.seed' in capsys.readouterr().err

@@ -29,11 +29,13 @@ def bag_positions(bag: Path, n: int, dt: float) -> dict[tuple[int, int], np.ndar
 
 
 def test_distributed_lockstep_equals_batch(scenario_path, tmp_path, domain_id):
-    result = run(scenario_path, [f'run.max_ticks={TICKS}', 'initial.seed=11'], output_dir=tmp_path,
+    # The seed as ``--seed`` gives it: the run's scenario.yaml must record it for the batch below.
+    result = run(scenario_path, [f'run.max_ticks={TICKS}'], output_dir=tmp_path, seed=11,
                  domain_id=domain_id, stop_on_convergence=False, progress=lambda _line: None)
     assert result.reason == 'max_ticks', result.reason
     sc = load_scenario(Path(result.run_dir) / 'scenario.yaml')
     recorded = bag_positions(Path(result.bag_path), sc.num_agents, sc.control.dt)
+    assert sc.initial.seed == 11
     batch = simulate(sc.control, sc.formation, sc.initial.draw(sc.num_agents), TICKS, sc.run.convergence_box,
                      world=World.of_scenario(sc), record=True)
     ticks = sorted({k for k, _ in recorded})

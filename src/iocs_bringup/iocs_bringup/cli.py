@@ -269,6 +269,7 @@ def _compare(args: argparse.Namespace) -> int:
     text = compare_markdown(result)
     (out / 'compare.md').write_text(text)
     print(text)
+    print(f'wrote {out}/compare.md and compare.json')
     return 0
 
 

@@ -250,7 +250,9 @@ def run(
         ValueError: a backend, camera file, hardware file or domain that cannot be used.
     """
     backend = backend_for(hardware, camera)
-    scenario = load_scenario(scenario_path, [*overrides, *backend.scenario_overrides])
+    # The seed as a scenario value: validated like one, and recorded in the run's scenario.yaml.
+    seeded = [] if seed is None else [f'initial.seed={seed}']
+    scenario = load_scenario(scenario_path, [*overrides, *seeded, *backend.scenario_overrides])
     stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
     run_dir = Path(output_dir) / f'{scenario.name}-{stamp}-{os.getpid()}'
     remote = dict(remote_agents) if isinstance(remote_agents, Mapping) else {int(a): '' for a in remote_agents}
