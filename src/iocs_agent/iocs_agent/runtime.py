@@ -457,14 +457,13 @@ class AgentCore:
                                                 self._escape, self.params.dt)
         self.braked += int(info.braked)
         assert info.escape is not None
-        self.escapes += int(info.escape.left > 0 and self._escape.left == 0)
+        self.escapes += int(info.escape.begun(self._escape))
         self._escape = info.escape
         return float(v_safe), float(omega_safe)
 
     def _forget_escape(self) -> None:
-        """A step without the stage (the robot stopped on lost or stale inputs): the stillness it
-        counted and an escape under way belong to a situation that has passed."""
-        self._escape = EscapeState(np.zeros((), dtype=np.int64), np.zeros((), dtype=np.int64), self._escape.side)
+        """A step without the stage (the robot stopped on lost or stale inputs)."""
+        self._escape = self._escape.forgotten()
 
     # -- free-running ------------------------------------------------------------------------
 

@@ -20,8 +20,8 @@ and the choice of parameters are in ``docs/safety.md``; in short:
   a nominal command for ``escape_after`` seconds *escapes*: for ``escape_for`` seconds its target is
   no longer the nominal but a slide along the tangent of its closest constraint at ``escape_speed``
   (first to the right, then alternating), still filtered by the same conditions, while the nominal
-  is not arriving. Continuous
-  tie-breaking alone cannot do this: every continuous rule has nominals that it cuts to zero.
+  is not arriving. Continuous tie-breaking alone cannot do this: every continuous rule has nominals
+  that it cuts to zero.
 * No feasible command: brake (``v = omega = 0``). A solution faster than the nominal (only possible
   inside an unsafe set) is scaled down to the nominal speed (not an escaping robot's: its target is
   ``escape_speed`` long, and inside an unsafe set the conditions set the speed). Finally the
@@ -174,6 +174,15 @@ class EscapeState:
     def take(self, keep: IntArray) -> EscapeState:
         """The robots of rows ``keep`` of the first axis (the batch retiring finished rounds)."""
         return EscapeState(self.held[keep], self.left[keep], self.side[keep])
+
+    def begun(self, before: EscapeState) -> BoolArray:
+        """Robots whose escape began in the step from ``before`` to this memory."""
+        return (self.left > 0) & (before.left == 0)
+
+    def forgotten(self) -> EscapeState:
+        """Nothing counted and no escape under way, the side of the next escape kept (a robot stopped
+        without the stage: what it counted belongs to a situation that has passed)."""
+        return EscapeState(np.zeros_like(self.held), np.zeros_like(self.left), self.side)
 
 
 def _require_number(name: str, value: object, positive: bool) -> None:

@@ -617,8 +617,7 @@ def _read_safety(rd: _Reader, ctl: Mapping[str, Any], top: Mapping[str, Any], in
         if key in raw:
             values[key] = rd.number(raw[key], f'safety.{key}', positive=positive, non_negative=True)
     if 'escape_speed' in raw:
-        speed = length(raw['escape_speed'], 'safety.escape_speed', positive=True, non_negative=True)
-        values['escape_speed'] = speed
+        values['escape_speed'] = length(raw['escape_speed'], 'safety.escape_speed', positive=True, non_negative=True)
     if 'walls' in raw:
         values['walls'] = rd.choice(raw['walls'], 'safety.walls', [w.value for w in WallMode])
     try:

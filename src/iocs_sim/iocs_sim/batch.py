@@ -220,8 +220,7 @@ def simulate(
             v, omega, info = safe_command(safety, params.wheel_limits, poses, v, omega, nearby, near, True,
                                           world.arena, escape, dt)
             braked[active] += info.braked.sum(axis=-1)
-            begun = (info.escape.left > 0) & (escape.left == 0) & (converged[active] < 0)[:, None]
-            escapes[active] += begun.sum(axis=-1)
+            escapes[active] += (info.escape.begun(escape) & (converged[active] < 0)[:, None]).sum(axis=-1)
             escape = info.escape
         v, omega = world.saturate(v, omega)  # what the wheels really turn is what counts below
         running = (converged[active] < 0)[:, None]
