@@ -87,8 +87,8 @@ def test_sigint_stops_every_process_and_leaves_a_readable_bag(scenario_path, tmp
             break
         assert time.monotonic() < deadline, 'the run did not start'
     proc.send_signal(signal.SIGINT)
-    stdout, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stdout
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout + stderr
     assert 'INTERRUPTED' in stdout
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     assert processes_mentioning(str(run_dir)) == []

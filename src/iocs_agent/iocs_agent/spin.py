@@ -94,23 +94,41 @@ def spin(executor: Any, context: Context | None = None, stop: Callable[[], bool]
 
 
 class StopSignals:
-    """While installed, SIGINT and SIGTERM only set :attr:`received` (see the module docstring)."""
+    """While installed, SIGINT and SIGTERM only set :attr:`received` (see the module docstring).
+
+    A loop that would rather unwind by ``KeyboardInterrupt`` calls :meth:`check` where that is safe,
+    and sets :attr:`raise_at_once` where nothing of rclpy runs (e.g. while it waits for children).
+    Raised from the handler inside an rclpy call, the exception can come out as something else:
+    pybind11 turns it into ``RuntimeError: Unable to convert call argument`` while it converts a
+    message (the orchestrator once ended a Ctrl-C'd run that way, exit 1 instead of 130).
+    """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self) -> None:
+    def __init__(self, raise_at_once: bool = False) -> None:
         self.received: int | None = None
+        self.raise_at_once = raise_at_once
         self._previous: dict[int, Any] = {}
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.received = signum
+        if self.raise_at_once:
+            raise KeyboardInterrupt
 
     def __call__(self) -> bool:
         return self.received is not None
 
+    def check(self) -> None:
+        """Raise ``KeyboardInterrupt`` if a signal has been received."""
+        if self.received is not None:
+            raise KeyboardInterrupt
+
     def __enter__(self) -> StopSignals:
         for sig in self.SIGNALS:
-            self._previous[sig] = signal.signal(sig, self._on_signal)
+            try:
+                self._previous[sig] = signal.signal(sig, self._on_signal)
+            except ValueError:  # not the main thread: leave the handlers alone
+                pass
         return self
 
     def __exit__(self, *_exc: object) -> None:

@@ -40,6 +40,7 @@ from iocs_agent import names, qos
 from iocs_agent.conversions import stamp_to_ns
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario, scenario_from_yaml
+from iocs_agent.spin import StopSignals
 from iocs_bringup.processes import Child, Discovery, node_argv, scoped_environment, stop_children
 from iocs_bringup.rig import ProcessSpec, Rig, RigError, RigOptions, backend_for, ros_parameters
 from iocs_bringup.rig import rig_for as build_rig
@@ -178,21 +179,20 @@ class Host:
         self.children: list[tuple[ProcessSpec, Child]] = []
         self.restarts: dict[str, int] = {}
         self.runs = 0
+        self.signals = StopSignals()  # SIGINT/SIGTERM: KeyboardInterrupt after the executor's wait (_spin)
 
     def _say(self, text: str) -> None:
         self.show(f'iocs host {self.name}: {text}')
 
     def serve(self) -> int:
         """Serve runs; returns the exit code (0 after ``once`` or Ctrl-C, 2 when no run came in time)."""
-        from iocs_bringup.orchestrator import _raise_on_sigterm
-
         opts = self.options
         context = rclpy.Context()
         keys = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'FASTRTPS_DEFAULT_PROFILES_FILE',
                 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER', 'FASTDDS_BUILTIN_TRANSPORTS')
         with scoped_environment({k: self.env[k] for k in keys if k in self.env}):
             rclpy.init(context=context, domain_id=opts.domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        restore = _raise_on_sigterm()
+        self.signals.__enter__()
         node: _HostNode | None = None
         try:
             node = _HostNode(self.name, context=context)
@@ -216,7 +216,7 @@ class Host:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown(context=context)
-            restore()
+            self.signals.__exit__()
 
     def _wait_for_scenario(self, node: _HostNode, executor: Any) -> str | None:
         opts = self.options
@@ -229,7 +229,7 @@ class Host:
         started = time.monotonic()
         referee = {names.full_node_name(names.REFEREE_NODE)}
         while True:
-            executor.spin_once(timeout_sec=0.1)
+            self._spin(executor)
             if node.scenario_text is not None:
                 strangers = node.watch.strangers(names.SCENARIO_TOPIC, referee)
                 if strangers:
@@ -244,7 +244,7 @@ class Host:
 
     def _wait_for_referee_again(self, node: _HostNode, executor: Any) -> str:
         while not node.referee_present():
-            executor.spin_once(timeout_sec=0.1)
+            self._spin(executor)
         return yaml.safe_dump(load_scenario(self.options.scenario_file).raw, sort_keys=False)
 
     def _serve_run(self, node: _HostNode, executor: Any, text: str) -> None:
@@ -268,7 +268,7 @@ class Host:
         advised = False
         gone_since: float | None = None
         while True:
-            executor.spin_once(timeout_sec=0.1)
+            self._spin(executor)
             self._check_children(params_file, run_dir)
             if not advised and scenario.run.mode == 'free' and len(node.delays) >= CLOCK_SAMPLES:
                 advised = True
@@ -284,6 +284,11 @@ class Host:
                 stop_children([c for _, c in self.children])
                 self.children.clear()
                 return
+
+    def _spin(self, executor: Any) -> None:
+        """One wait of the executor (up to 0.1 s), then KeyboardInterrupt if a signal came meanwhile."""
+        executor.spin_once(timeout_sec=0.1)
+        self.signals.check()
 
     def _spawn(self, spec: ProcessSpec, params_file: Path, run_dir: Path, log: str) -> Child:
         return Child(spec.name, node_argv(spec.module, params_file, spec.namespace), self.env, run_dir / 'logs' / log)

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -43,7 +42,7 @@ from iocs_agent import names
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
-from iocs_agent.spin import make_executor
+from iocs_agent.spin import StopSignals, make_executor
 from iocs_agent.units import m_to_px
 from iocs_bringup.discovery import LOOPBACK, SUPER_CLIENT_ROLES, DiscoveryError, DiscoveryServer, start_server
 from iocs_bringup.monitor import MonitorNode
@@ -85,7 +84,8 @@ START_ATTEMPT_SECONDS = 3.0
 MAX_RESTARTS = 5  # restarts of one process in a run (run(restart=True)) before its death ends the run
 
 
-def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float = 0.25) -> None:
+def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float = 0.25,
+              stop: Callable[[], bool] = lambda: False) -> None:
     """Wait up to ``timeout`` s for a callback, then run the monitor's callbacks already waiting, for up
     to ``budget`` s. (``spin_once`` runs one: a loop that does more between two calls, such as the graph
     checks, fell seconds behind the poses at start-up on a loaded machine, and the run was taken for stalled.)
@@ -93,10 +93,10 @@ def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float
     Every call passes the same ``timeout``: rclpy keeps the ready entities of one wait only while the
     arguments stay the same, else it waits again and serves the first ready subscription (agent 0's) first;
     alternating timeouts starved the other agents' poses (at N = 64 the monitor had agent 0's up to tick
-    1266 and the others' up to about 490)."""
+    1266 and the others' up to about 490). ``stop()`` ends it early (a signal)."""
     end = time.monotonic() + budget
     executor.spin_once(timeout_sec=timeout)
-    while time.monotonic() < end:
+    while time.monotonic() < end and not stop():
         before = monitor.handled
         executor.spin_once(timeout_sec=timeout)
         if monitor.handled == before:
@@ -316,27 +316,6 @@ def _hardware(backend: Backend, hardware_file: str | Path | None, num_agents: in
     return load_hardware(hardware_file or config_dir() / 'hardware' / 'epuck.yaml', num_agents)
 
 
-def _raise_on_sigterm() -> Callable[[], None]:
-    """SIGTERM and SIGINT end a run like Ctrl-C; returns what restores the previous handlers.
-
-    SIGINT gets an explicit handler because a process started as a background job of a script
-    inherits SIGINT as ignored, and Python's KeyboardInterrupt then never fires.
-    """
-    def handler(_signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt
-    previous = {}
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        try:
-            previous[sig] = signal.signal(sig, handler)
-        except ValueError:  # not the main thread: leave the handlers alone
-            pass
-
-    def restore() -> None:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-    return restore
-
-
 class _Execution:
     """One run of a rig: its children, the monitor and what happened."""
 
@@ -367,6 +346,10 @@ class _Execution:
         self._stopped_devices: set[str] = set()
         self.discovery_server: DiscoveryServer | None = None
         self.startup_cpu: dict[str, float] = {}
+        # SIGINT and SIGTERM end the run like Ctrl-C, as KeyboardInterrupt at the next _check_children.
+        # (An explicit SIGINT handler, too: a process started as a background job of a script inherits
+        # SIGINT as ignored, and Python's KeyboardInterrupt then never fires.)
+        self.signals = StopSignals()
 
     def event(self, text: str) -> None:
         self.events.append(text)
@@ -381,7 +364,7 @@ class _Execution:
         started = time.monotonic()
         reason = 'error: not started'
         ticking = None
-        restore_signals = _raise_on_sigterm()
+        self.signals.__enter__()
         try:
             self._start_discovery_server()
             # This process joins the run's graph too (the monitor): same domain and discovery. Fast DDS
@@ -418,17 +401,19 @@ class _Execution:
                 # The recorder may be a few messages behind; they are lost once their publishers exit.
                 # (In lock-step the sim holds at its last tick meanwhile.)
                 time.sleep(DRAIN_SECONDS)
+            self.signals.raise_at_once = True  # nothing of rclpy runs while the children are ended
             try:
                 stop_children([c for _, c in self.children], last=[s.name for s in self.rig.by_role('recorder')])
             except KeyboardInterrupt:  # a second Ctrl-C during teardown: finish it anyway
                 stop_children([c for _, c in self.children], grace=0.0, last_grace=2.0)
+            self.signals.raise_at_once = False
             self._forward_child_errors()
             if monitor is not None:
                 monitor.destroy_node()
             rclpy.try_shutdown(context=context)
             if self.discovery_server is not None:
                 self.discovery_server.stop()
-            restore_signals()
+            self.signals.__exit__()
         t = self.tracker
         return RunResult(
             scenario=sc.name, mode=sc.run.mode, reason=reason,
@@ -486,6 +471,11 @@ class _Execution:
 
     # -- waiting -----------------------------------------------------------------------------
 
+    def _spin(self, executor: Any, monitor: MonitorNode, timeout: float, budget: float = 0.25) -> None:
+        """:func:`spin_some`, then KeyboardInterrupt if a signal came meanwhile."""
+        spin_some(executor, monitor, timeout, budget, stop=self.signals)
+        self.signals.check()
+
     def _wait_for_graph(self, monitor: MonitorNode, executor: Any, timeout: float) -> None:
         """Until every node of the rig is up, the recorder has subscribed to every recorded topic and
         every pose topic has a publisher."""
@@ -496,7 +486,7 @@ class _Execution:
         deadline = started + timeout
         next_report = time.monotonic() + 10.0
         while True:
-            spin_some(executor, monitor, 0.05)
+            self._spin(executor, monitor, 0.05)
             self._check_children()
             self._forward_child_errors()
             missing = expected - set(monitor.get_node_names_and_namespaces())
@@ -563,12 +553,12 @@ class _Execution:
         for attempt in range(1, START_ATTEMPTS + 1):
             deadline = time.monotonic() + START_ATTEMPT_SECONDS
             while not client.service_is_ready() and time.monotonic() < deadline:
-                spin_some(executor, monitor, 0.05)
+                self._spin(executor, monitor, 0.05)
                 self._check_children()
             if client.service_is_ready():
                 future = client.call_async(Trigger.Request())
                 while not future.done() and time.monotonic() < deadline:
-                    spin_some(executor, monitor, 0.05)
+                    self._spin(executor, monitor, 0.05)
                     self._check_children()
                 if future.done() and future.result() is not None:
                     if not future.result().success:
@@ -589,7 +579,7 @@ class _Execution:
         next_check = t0 + 0.5
         last_tick, last_tick_time = -1, t0
         while True:
-            spin_some(executor, monitor, 0.02)
+            self._spin(executor, monitor, 0.02)
             tracker = self.tracker
             if tracker.done and (stop_on_convergence or tracker.out_of_ticks):
                 self._check_publishers()  # a stranger's poses must never make a run "converge"
@@ -615,7 +605,7 @@ class _Execution:
                     self._watch_remote(monitor)
                 stalled = self._stall(monitor, now, t0, last_tick, last_tick_time)
                 if stalled:  # this loop may have been paused itself: judge again on what has arrived meanwhile
-                    spin_some(executor, monitor, 0.0, budget=2.0)
+                    self._spin(executor, monitor, 0.0, budget=2.0)
                     tick = tracker.last.tick if tracker.last else -1
                     if tick != last_tick:
                         last_tick, last_tick_time = tick, time.monotonic()
@@ -684,6 +674,8 @@ class _Execution:
         return ''
 
     def _check_children(self) -> None:
+        """Raise KeyboardInterrupt on a signal received, RunError on a dead child (unless it is restarted)."""
+        self.signals.check()
         for k, (spec, child) in enumerate(self.children):
             if child.alive():
                 continue
