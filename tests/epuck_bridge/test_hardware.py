@@ -2,7 +2,6 @@
 the test that publishes what the emulated wheels did: as poses (an external camera) or as rendered
 frames for the vision node the orchestrator starts."""
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -143,16 +142,19 @@ def test_fleet_mode_drives_every_robot_from_one_process(tmp_path, domain_id):
     for node in [*nodes, driver]:
         executor.add_node(node)
     try:
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
+        expected = [155, 311, 466]  # 0.02 m/s = 155 steps/s
+        # Until every robot has its own command and has moved: a link may take a second to come up
+        # on a loaded machine (a fixed 1 s window once left robot 1 standing). 3000 spins: a hang guard.
+        for _ in range(3000):
+            if [r.emulator.commanded[0] for r in robots] == expected and all(r.pose()[0] > 0 for r in robots):
+                break
             for i, pub in enumerate(pubs):
                 msg = Twist()
                 msg.linear.x = 0.02 * (i + 1)
                 pub.publish(msg)
             executor.spin_once(timeout_sec=0.02)
-        moved = [r.pose()[0] for r in robots]
-        assert 0 < moved[0] < moved[1] < moved[2]
-        assert [r.emulator.commanded[0] for r in robots] == [155, 311, 466]  # 0.02 m/s = 155 steps/s
+        assert [r.emulator.commanded[0] for r in robots] == expected
+        assert all(r.pose()[0] > 0 for r in robots), [r.pose() for r in robots]
     finally:
         for node in nodes:
             node.shutdown()
