@@ -4,7 +4,7 @@ import signal
 
 import pytest
 
-from iocs_agent.spin import StopSignals, executor_kind
+from iocs_agent.spin import EXECUTORS, StopSignals, executor_kind, make_executor
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
@@ -31,8 +31,46 @@ def test_raise_at_once_raises_from_the_handler():
         assert stop.received == signal.SIGINT
 
 
-def test_an_unknown_executor_is_refused():
+def test_the_environment_overrides_the_nodes_choice_and_an_unknown_executor_is_refused():
     assert executor_kind({}) == 'single'
-    assert executor_kind({'IOCS_EXECUTOR': 'waitset'}) == 'waitset'
+    assert executor_kind({}, default='events') == 'events'
+    assert executor_kind({'IOCS_EXECUTOR': 'waitset'}, default='events') == 'waitset'
     with pytest.raises(ValueError, match='IOCS_EXECUTOR=.*must be one of'):
         executor_kind({'IOCS_EXECUTOR': 'fast'})
+
+
+@pytest.fixture
+def context(domain_id):
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.parametrize('kind', EXECUTORS)
+def test_every_executor_serves_a_service_and_its_client(context, kind):
+    """The orchestrator starts a run by a service call from its own executor: every kind must carry it."""
+    from rclpy.node import Node
+    from std_srvs.srv import Trigger
+
+    node = Node('spin_test', context=context)
+    try:
+        node.create_service(Trigger, 'spin_test_start', lambda _req, res: setattr(res, 'success', True) or res)
+        client = node.create_client(Trigger, 'spin_test_start')
+        executor = make_executor(kind, context=context)
+        executor.add_node(node)
+        for _ in range(600):  # a hang guard of about a minute, not a time limit
+            if client.service_is_ready():
+                break
+            executor.spin_once(timeout_sec=0.1)
+        future = client.call_async(Trigger.Request())
+        for _ in range(600):
+            if future.done():
+                break
+            executor.spin_once(timeout_sec=0.1)
+        assert future.done() and future.result().success
+        executor.shutdown()
+    finally:
+        node.destroy_node()

@@ -22,7 +22,7 @@ from iocs_agent.conversions import msg_to_pose, points_to_msg, stamp_to_ns
 from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.sensing import nearby_robots, nearby_robots_of, other_robots
-from iocs_agent.spin import NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
 
 
 class NearbyPublishers:
@@ -113,7 +113,7 @@ class NearbyNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """``python -m iocs_agent.nearby --ros-args -p scenario_file:=FILE``."""
-    return run_node(NearbyNode, 'iocs-nearby', args)
+    return run_node(NearbyNode, 'iocs-nearby', args, executor=LEAN_EXECUTOR)
 
 
 if __name__ == '__main__':

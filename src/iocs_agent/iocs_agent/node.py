@@ -50,7 +50,7 @@ from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy
 from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
-from iocs_agent.spin import NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
@@ -335,7 +335,7 @@ class AgentNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """``iocs-agent --ros-args -p agent_id:=N -p scenario_file:=FILE``: one agent in one process."""
-    return run_node(AgentNode, 'iocs-agent', args)
+    return run_node(AgentNode, 'iocs-agent', args, executor=LEAN_EXECUTOR)
 
 
 if __name__ == '__main__':

@@ -20,7 +20,7 @@ import sys
 from functools import partial
 
 from iocs_agent.node import AgentNode
-from iocs_agent.spin import run_nodes
+from iocs_agent.spin import LEAN_EXECUTOR, run_nodes
 
 
 def parse_agents(text: str) -> list[int]:
@@ -67,7 +67,7 @@ def main(args: list[str] | None = None) -> int:
         ids = parse_agents(options.agents)
     except ValueError as exc:
         parser.error(str(exc))
-    return run_nodes([partial(AgentNode, agent_id=i) for i in ids], 'iocs-agent-pack', ros)
+    return run_nodes([partial(AgentNode, agent_id=i) for i in ids], 'iocs-agent-pack', ros, executor=LEAN_EXECUTOR)
 
 
 if __name__ == '__main__':

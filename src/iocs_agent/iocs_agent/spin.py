@@ -3,7 +3,8 @@
 :func:`run_node` (one node) and :func:`run_nodes` (several nodes, e.g. packed agents) init rclpy,
 create the nodes, spin them on one executor until SIGINT/SIGTERM, and clean up in ``finally``.
 
-The executor is ``IOCS_EXECUTOR`` from the environment (default :data:`DEFAULT_EXECUTOR`):
+The executor is ``IOCS_EXECUTOR`` from the environment, else the node's own choice (``executor=``
+of :func:`run_node`), else :data:`DEFAULT_EXECUTOR`:
 
 ``events``   rclpy's C++ ``EventsExecutor``, spun with a timeout (see :func:`spin`)
 ``single``   rclpy's ``SingleThreadedExecutor`` (rebuilds its wait set in Python for every message)
@@ -12,7 +13,11 @@ The executor is ``IOCS_EXECUTOR`` from the environment (default :data:`DEFAULT_E
 
 Measured on this 2-core machine (bench/scale.py): the events executor costs the least CPU per
 message and per node, but it is not the default: the bridge crashed in it (``SystemError: null
-argument to internal routine`` from ``spin_once``, with its I/O thread publishing). The faults it
+argument to internal routine`` from ``spin_once``, with its I/O thread publishing). The nodes whose
+callbacks all run in the executor's thread (agents, simulator, referee, recorder, nearby) choose it
+(:data:`LEAN_EXECUTOR`): lock-step scenario A then needs 8.5 instead of 13.3 ms of CPU per tick and
+runs at 192 instead of 127 ticks/s. Nodes with threads of their own (bridge, vision, camera, live
+view, replay, emulated robots) keep :data:`DEFAULT_EXECUTOR`. The faults it
 showed here before (it ignored SIGINT and SIGTERM, and busy-looped at 0.15 core with nothing to do)
 both come from ``EventsExecutor.spin()`` without a
 timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
@@ -49,18 +54,20 @@ EXECUTORS = ('events', 'single', 'multi', 'waitset')
 # The events executor costs less CPU per message, but crashed here in the bridge (SystemError: null
 # argument to internal routine, in spin_once, with the bridge's I/O thread publishing): opt-in only.
 DEFAULT_EXECUTOR = 'single'
+# The choice of nodes that call rclpy from the executor's thread only (see the module docstring).
+LEAN_EXECUTOR = 'events'
 # s per spin_once of the events executor: its spin() without a timeout busy-loops and never returns
 # to Python, so signals were never handled; a timeout bounds how late a signal is seen.
 SPIN_PERIOD = 0.2
 
 
-def executor_kind(environ: dict[str, str] | None = None) -> str:
-    """The executor named by ``IOCS_EXECUTOR`` (default :data:`DEFAULT_EXECUTOR`).
+def executor_kind(environ: dict[str, str] | None = None, default: str = DEFAULT_EXECUTOR) -> str:
+    """The executor named by ``IOCS_EXECUTOR``, else ``default``.
 
     Raises:
         ValueError: an unknown name.
     """
-    kind = (os.environ if environ is None else environ).get(EXECUTOR_ENV, '') or DEFAULT_EXECUTOR
+    kind = (os.environ if environ is None else environ).get(EXECUTOR_ENV, '') or default
     if kind not in EXECUTORS:
         raise ValueError(f'{EXECUTOR_ENV}={kind!r}: must be one of {", ".join(EXECUTORS)}')
     return kind
@@ -140,9 +147,11 @@ def _doc_of(factory: Callable[..., Any]) -> str:
     return (sys.modules.get(getattr(factory, '__module__', '')) or sys.modules['__main__']).__doc__ or ''
 
 
-def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None) -> int:
-    """Create the node with ``factory`` and spin it; a ``ValueError`` while creating it (bad config)
-    is printed as ``prog: message`` and gives exit code 2.
+def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = None,
+             executor: str = DEFAULT_EXECUTOR) -> int:
+    """Create the node with ``factory`` and spin it on ``executor`` (unless ``IOCS_EXECUTOR`` says
+    otherwise); a ``ValueError`` while creating it (bad config) is printed as ``prog: message`` and
+    gives exit code 2.
 
     The node may define ``shutdown()``, called before it is destroyed (e.g. to stop a robot).
     ``-h``/``--help`` (before any ``--ros-args``) prints the node module's docstring, which lists the
@@ -153,16 +162,17 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
     if '-h' in own or '--help' in own:
         print(f'usage: {prog} [--ros-args -p NAME:=VALUE ... | --params-file FILE]\n\n{_doc_of(factory).strip()}')
         return 0
-    return run_nodes([factory], prog, args)
+    return run_nodes([factory], prog, args, executor)
 
 
-def run_nodes(factories: Sequence[Callable[[], Node]], prog: str, args: list[str] | None = None) -> int:
+def run_nodes(factories: Sequence[Callable[[], Node]], prog: str, args: list[str] | None = None,
+              executor: str = DEFAULT_EXECUTOR) -> int:
     """Create one node per factory, in order, and spin them all on one executor (see :func:`run_node`).
 
     A ``ValueError`` while creating any of them destroys those already created and gives exit code 2.
     """
     try:
-        kind = executor_kind()
+        kind = executor_kind(default=executor)
     except ValueError as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         return 2
@@ -176,10 +186,10 @@ def run_nodes(factories: Sequence[Callable[[], Node]], prog: str, args: list[str
             except ValueError as exc:
                 print(f'{prog}: {exc}', file=sys.stderr)
                 return 2
-            executor = make_executor(kind)
+            loop = make_executor(kind)
             for node in nodes:
-                executor.add_node(node)
-            spin(executor, stop=stop)
+                loop.add_node(node)
+            spin(loop, stop=stop)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except (RCLError, RuntimeError):
@@ -198,7 +208,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], prog: str, args: list[str
 
 
 class WaitSetExecutor:
-    """A lean single-threaded loop over one rcl wait set (subscriptions, timers, services, guards).
+    """A lean single-threaded loop over one rcl wait set (subscriptions, timers, services, clients,
+    guards).
 
     What rclpy's executors do per wait in Python (a generator, a Task per ready entity, the wait set
     built again from every node's entities) is cut to: rebuild the wait set only when the nodes'
@@ -218,11 +229,12 @@ class WaitSetExecutor:
         self._wake = GuardCondition(None, None, context=self.context)
         self._sigint = SignalHandlerGuardCondition(context=self.context)
         self.context.on_shutdown(self.wake)
-        self._signature: tuple[int, ...] = ()
+        self._signature: tuple[tuple[int, int, int, int], ...] = ()
         self._wait_set: Any = None
         self._subs: dict[int, Any] = {}
         self._timers: dict[int, Any] = {}
         self._services: dict[int, Any] = {}
+        self._clients: dict[int, Any] = {}
 
     def add_node(self, node: Node) -> bool:
         if node in self._nodes:
@@ -254,13 +266,16 @@ class WaitSetExecutor:
         subs = [s for n in self._nodes for s in n.subscriptions]
         timers = [t for n in self._nodes for t in n.timers]
         services = [s for n in self._nodes for s in n.services]
+        clients = [c for n in self._nodes for c in n.clients]
         self._subs = {s.handle.pointer: s for s in subs}
         self._timers = {t.handle.pointer: t for t in timers}
         self._services = {s.handle.pointer: s for s in services}
-        self._wait_set = self._rclpy.WaitSet(len(subs), 2, len(timers), 0, len(services), 0, self.context.handle)
+        self._clients = {c.handle.pointer: c for c in clients}
+        self._wait_set = self._rclpy.WaitSet(len(subs), 2, len(timers), len(clients), len(services), 0,
+                                             self.context.handle)
 
-    def _current_signature(self) -> tuple[int, ...]:
-        return tuple(len(n._subscriptions) + 1000 * len(n._timers) + 1000000 * len(n._services)  # noqa: SLF001
+    def _current_signature(self) -> tuple[tuple[int, int, int, int], ...]:
+        return tuple((len(n._subscriptions), len(n._timers), len(n._services), len(n._clients))  # noqa: SLF001
                      for n in self._nodes)
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
@@ -276,6 +291,8 @@ class WaitSetExecutor:
             ws.add_timer(timer.handle)
         for srv in self._services.values():
             ws.add_service(srv.handle)
+        for client in self._clients.values():
+            ws.add_client(client.handle)
         ws.add_guard_condition(self._wake.handle)
         ws.add_guard_condition(self._sigint.handle)
         ws.wait(-1 if timeout_sec is None else int(timeout_sec * 1e9))
@@ -299,3 +316,13 @@ class WaitSetExecutor:
             request, header = srv.handle.service_take_request(srv.srv_type.Request)
             if header is not None:
                 srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
+        for pointer in ws.get_ready_entities('client'):
+            client = self._clients[pointer]
+            header, response = client.handle.take_response(client.srv_type.Response)
+            if header is None:
+                continue
+            try:
+                future = client.get_pending_request(header.request_id.sequence_number)
+            except KeyError:  # the request was given up (remove_pending_request)
+                continue
+            future.set_result(response)

@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from iocs_agent import names, qos
-from iocs_agent.spin import NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
 from iocs_bringup.bag import BagError, BagWriter, make_qos
 
 NODE_NAME = names.RECORDER_NODE
@@ -104,7 +104,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """``iocs-recorder --ros-args -p bag_path:=DIR -p topics:="[...]"``."""
-    return run_node(RecorderNode, 'iocs-recorder', args)
+    return run_node(RecorderNode, 'iocs-recorder', args, executor=LEAN_EXECUTOR)
 
 
 if __name__ == '__main__':

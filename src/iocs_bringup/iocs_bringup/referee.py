@@ -25,7 +25,7 @@ from std_srvs.srv import Trigger
 from iocs_agent import names, qos
 from iocs_agent.conversions import formation_to_msg
 from iocs_agent.scenario import ScenarioError, load_scenario, resolved_yaml
-from iocs_agent.spin import NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
 
 
@@ -76,7 +76,7 @@ class RefereeNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """``python -m iocs_bringup.referee --ros-args -p scenario_file:=FILE``."""
-    return run_node(RefereeNode, 'iocs-referee', args)
+    return run_node(RefereeNode, 'iocs-referee', args, executor=LEAN_EXECUTOR)
 
 
 if __name__ == '__main__':

@@ -42,7 +42,7 @@ from iocs_agent.graph import PublisherWatch
 from iocs_agent.nearby import NearbyPublishers
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import ScenarioError, load_scenario
-from iocs_agent.spin import NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
 from iocs_msgs.msg import FormationGoal
 from iocs_sim.world import World
 
@@ -219,7 +219,7 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """``iocs-sim --ros-args -p scenario_file:=FILE``."""
-    return run_node(SimNode, 'iocs-sim', args)
+    return run_node(SimNode, 'iocs-sim', args, executor=LEAN_EXECUTOR)
 
 
 if __name__ == '__main__':
