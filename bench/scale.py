@@ -12,9 +12,10 @@ Sections (``--sections``, default all):
 ``lockstep``   N = 4 (scenario A) unpacked and packed, N = 16/32/64 packed: ticks/s and the
                ratio to real time, CPU per tick over all processes (start-up excluded).
 ``free``       free-running at 50 Hz, N = 16/32/64: CPU per agent, the fraction of ticks in which
-               every agent received its own pose and inputs and commanded (a non-stop cmd_vel
-               matched to that tick's pose), pose -> command latency p50/p99 (both arrivals
-               at the recorder), convergence.
+               every agent received its own pose and inputs and commanded (a cmd_vel matched to
+               that tick's pose, and its state of that tick), pose -> command latency p50/p99
+               (both arrivals at the recorder), convergence, and the fraction of stop commands
+               before convergence (a stop on late inputs, or a robot parked early).
 ``executors``  the same workloads on every executor of ``iocs_agent.spin`` (``IOCS_EXECUTOR``):
                lock-step N = 4 packed, free-running N = 16 packed.
 
@@ -142,19 +143,25 @@ def free_running(scenario: Path, n: int, pack: int, seconds: float, executor: st
         'startup_s': r.wall_time - r.run_time, 'converged_tick': r.converged_tick, 'load': load_before,
         'core_by_process': {k: round(v / r.run_time, 3) for k, v in cpu.items()} if r.run_time else {}}
     if data is not None:
-        row.update(tick_figures(data))
+        row.update(tick_figures(data, r.converged_tick))
     return row
 
 
-def tick_figures(data: Any) -> dict[str, Any]:
+def tick_figures(data: Any, converged_tick: int | None = None) -> dict[str, Any]:
     """From a free-running bag: ticks the simulator published, the fraction in which every agent
-    commanded (a non-zero cmd_vel matched to that tick's own pose, and its state of that tick
-    recorded), and pose -> command latency at the recorder."""
+    commanded (a cmd_vel matched to that tick's own pose, and its state of that tick recorded), and
+    pose -> command latency at the recorder.
+
+    A zero command counts as a command: a parked robot's is zero (counting only non-zero ones, as
+    this bench once did, made every tick after convergence a miss). The zero commands before
+    ``converged_tick`` are reported apart (``stop_fraction_before_convergence``)."""
     published = np.flatnonzero((data.pose_receive_ns >= 0).any(axis=1))
     published = published[1:-1]  # the first tick starts the run, the last is cut by the end
     cmd = data.commands[published]
-    commanded = np.isfinite(cmd).all(axis=-1) & (np.abs(cmd).sum(axis=-1) > 0)
+    commanded = np.isfinite(cmd).all(axis=-1)
     observed = np.isfinite(data.psi[published])
+    moving = published < (converged_tick if converged_tick is not None else np.inf)
+    stops = commanded[moving] & (np.abs(cmd[moving]).sum(axis=-1) == 0)
     every = (commanded & observed).all(axis=1)
     recv, cmd_recv = data.pose_receive_ns[published], data.command_receive_ns[published]
     ok = (recv >= 0) & (cmd_recv >= 0)
@@ -167,6 +174,7 @@ def tick_figures(data: Any) -> dict[str, Any]:
         'ticks_skipped_by_sim': int(published[-1] - published[0] + 1 - len(published)) if len(published) else 0,
         'every_agent_fraction': float(every.mean()) if len(every) else float('nan'),
         'agent_tick_fraction': float((commanded & observed).mean()) if len(every) else float('nan'),
+        'stop_fraction_before_convergence': float(stops.sum() / max(commanded[moving].sum(), 1)),
         'poses_recorded_fraction': float((recv >= 0).mean()) if len(every) else float('nan'),
         'latency_p50_ms': float(np.percentile(latency, 50)) if len(latency) else float('nan'),
         'latency_p99_ms': float(np.percentile(latency, 99)) if len(latency) else float('nan'),
@@ -184,13 +192,14 @@ def _fmt(row: dict[str, Any]) -> str:
     nan = float('nan')
     return (f"free      {head} {r['core_per_agent']:.3f} core/agent ({r['cores_total']:.2f} cores in all), "
             f"every agent in {100 * r.get('every_agent_fraction', nan):5.1f} % of {r.get('ticks_published', 0)} ticks "
-            f"(agent-ticks {100 * r.get('agent_tick_fraction', nan):.1f} %, sim {r.get('sim_rate_hz', nan):.1f} Hz), "
+            f"(agent-ticks {100 * r.get('agent_tick_fraction', nan):.1f} %, sim {r.get('sim_rate_hz', nan):.1f} Hz, "
+            f"stops before convergence {100 * r.get('stop_fraction_before_convergence', nan):.1f} %), "
             f"latency p50 {r.get('latency_p50_ms', nan):.1f} p99 {r.get('latency_p99_ms', nan):.1f} ms, "
             f"converged at {r['converged_tick']}, {tail}")
 
 
 def default_pack(n: int) -> int:
-    """Agents per process: a process per core's worth of agents, each a whole executor (see docs/scaling.md)."""
+    """Agents per process: a process per core's worth of agents, each a whole executor (README, "Measured here")."""
     return n if n <= 16 else max(16, n // 2)
 
 
