@@ -31,7 +31,7 @@ def rotate_by(cos: FloatArray, sin: FloatArray, vector: ArrayLike) -> FloatArray
     """:func:`rotate` with the angle's cosine and sine given (reuse them when rotating often)."""
     vector = np.asarray(vector, dtype=float)
     x, y = vector[..., 0], vector[..., 1]
-    out = np.empty(np.broadcast_shapes(np.shape(cos) + (2,), vector.shape))
+    out = np.empty(np.broadcast(cos, x).shape + (2,))  # np.broadcast_shapes is Python: half the time of a small call
     np.multiply(cos, x, out=out[..., 0])
     out[..., 0] -= sin * y
     np.multiply(sin, x, out=out[..., 1])
