@@ -306,13 +306,14 @@ def test_includes_stay_in_the_config_tree_and_never_echo_content(tree, tmp_path)
     assert 'TOPSECRET' not in message
     assert 'outside the config tree' in refused(path, 'gains=../../secret.txt')
     message = refused(path, f'gains={secret}', include_root='/')
-    assert message.endswith('must hold a mapping, got a string') and 'TOPSECRET' not in message
+    assert message.endswith('must hold a mapping, got a string (set by --set gains)') and 'TOPSECRET' not in message
     secret.write_text('root:$6$TOPSECRET:19000:0:99999:7:::\n')  # /etc/shadow: a mapping of one odd key
     message = refused(path, f'gains={secret}', include_root='/')
     assert 'gains: a key that is not a name (allowed: k_omega' in message and 'TOPSECRET' not in message
     secret.write_text('k_theta: *TOPSECRET\n')
     message = refused(path, f'gains={secret}', include_root=tmp_path)
-    assert re.search('line 1, column 10: found undefined alias( …)?$', message) and 'TOPSECRET' not in message
+    assert re.search(r'line 1, column 10: found undefined alias( …)? \(set by --set gains\)$', message)
+    assert 'TOPSECRET' not in message
     (tree / 'gains' / 'link.yaml').symlink_to(secret)
     assert 'outside the config tree' in refused(path, 'gains=../gains/link.yaml')
     # The repository's own config/ may be included from anywhere (tests and users point at it).
@@ -451,3 +452,12 @@ def test_the_safety_section_is_read_in_the_files_units_escapes_included(scenario
         bad = {**raw['safety'], key: value}
         with pytest.raises(ScenarioError, match=f'bad.yaml: safety.{key}: {message}'):
             parse({**raw, 'safety': bad}, scenario_path)
+
+
+def test_an_error_in_a_value_set_on_the_command_line_names_the_override(scenario_path):
+    message = refused(scenario_path, 'run.max_ticks=5', 'control.dt=-1')
+    assert message.endswith('control.dt: must be positive, got -1 (set by --set control.dt)'), message
+    assert 'run.max_ticks' not in message  # only the override of the field in error
+    # The top-level safety include is not the safety stage: the error says which key was meant.
+    message = refused(scenario_path, 'safety=none')
+    assert message.endswith('(set by --set safety; did you mean --set control.safety=...?)'), message

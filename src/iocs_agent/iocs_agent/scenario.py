@@ -712,7 +712,32 @@ def load_scenario(path: str | Path, overrides: Sequence[str] = (), include_root:
     """
     path = Path(path)
     raw = apply_overrides(load_raw(path), overrides, source=str(path))
-    return parse_scenario(raw, source=str(path), base=path.parent, include_root=include_root)
+    try:
+        return parse_scenario(raw, source=str(path), base=path.parent, include_root=include_root)
+    except ScenarioError as exc:
+        blame = _blame_override(str(exc), str(path), overrides)
+        if blame:
+            raise ScenarioError(f'{exc} ({blame})') from None
+        raise
+
+
+def _blame_override(message: str, source: str, overrides: Sequence[str]) -> str:
+    """Which ``--set`` gave the field an error names, and the section key the user may have meant
+    (``--set safety=none`` sets the top-level ``safety`` include, not ``control.safety``); '' if none."""
+    prefix = f'{one_line(source, 1000)}: '
+    if not message.startswith(prefix):
+        return ''
+    where = message[len(prefix):].split(': ', 1)[0]
+    for item in reversed(overrides):  # the last override of a key is the one in force
+        key = item.partition('=')[0]
+        if where == key or where.startswith((key + '.', key + '[')):
+            text = f'set by --set {one_line(key, 60)}'
+            if '.' not in key:
+                meant = [f'{section}.{key}' for section, keys in _SCHEMA.items() if section and key in keys]
+                if meant:
+                    text += f'; did you mean --set {meant[0]}=...?'
+            return text
+    return ''
 
 
 def resolved_yaml(scenario: Scenario) -> str:
