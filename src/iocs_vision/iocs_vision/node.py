@@ -295,11 +295,15 @@ class VisionNode(Node):
         # at two places), counted since the start: each is a pose not sent rather than maybe wrong.
         dropped = [KeyValue(key=f'dropped_{reason}', value=str(count))
                    for reason, count in sorted(self.detector.dropped.items())]
-        status.values = [KeyValue(key='latency_ms', value=f'{self.latency_ms:.2f}'),
-                         KeyValue(key='frames', value=str(frames))] + dropped + [
-            KeyValue(key='image_publishers', value=str(self.image_publishers))] * bool(self.image_topic) + [
-            KeyValue(key=f'agent_{i}', value='found' if i in self.predictions else 'lost') for i in range(self.n)] + [
-            KeyValue(key=f'agent_{i}_found_fraction', value=f'{found[i] / max(frames, 1):.3f}') for i in range(self.n)]
+        values = [KeyValue(key='latency_ms', value=f'{self.latency_ms:.2f}'),
+                  KeyValue(key='frames', value=str(frames)), *dropped]
+        if self.image_topic:  # frames from a topic: how many publish there (more than one: no poses)
+            values.append(KeyValue(key='image_publishers', value=str(self.image_publishers)))
+        values += [KeyValue(key=f'agent_{i}', value='found' if i in self.predictions else 'lost')
+                   for i in range(self.n)]
+        values += [KeyValue(key=f'agent_{i}_found_fraction', value=f'{found[i] / max(frames, 1):.3f}')
+                   for i in range(self.n)]
+        status.values = values
         if len(self.predictions) < self.n:
             status.level = DiagnosticStatus.WARN
         if self.image_conflict:
