@@ -30,6 +30,17 @@ def scenario_path() -> Path:
 
 
 @pytest.fixture
+def context(domain_id):
+    """An rclpy context of its own on the test's domain, shut down after the test."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
 def domain_id() -> Iterator[int]:
     """A ROS_DOMAIN_ID for one test's processes that nothing else on the machine uses."""
     with reserve_domain() as claim:

@@ -4,7 +4,6 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 from conftest import SCENARIOS
 from rclpy.executors import SingleThreadedExecutor
 
@@ -14,14 +13,6 @@ from iocs_agent.scenario import ScenarioError, load_scenario
 from iocs_agent.yamlsafe import dump
 from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
-
-
-@pytest.fixture
-def context(domain_id):
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def test_agent_subscribes_only_to_itself_its_neighbours_and_the_goal(scenario_path, context):

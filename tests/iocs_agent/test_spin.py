@@ -39,16 +39,6 @@ def test_the_environment_overrides_the_nodes_choice_and_an_unknown_executor_is_r
         executor_kind({'IOCS_EXECUTOR': 'fast'})
 
 
-@pytest.fixture
-def context(domain_id):
-    import rclpy
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 @pytest.mark.parametrize('kind', EXECUTORS)
 def test_every_executor_serves_a_service_and_its_client(context, kind):
     """The orchestrator starts a run by a service call from its own executor: every kind must carry it."""
