@@ -154,7 +154,8 @@ def tick_figures(data: Any, converged_tick: int | None = None) -> dict[str, Any]
 
     A zero command counts as a command: a parked robot's is zero (counting only non-zero ones, as
     this bench once did, made every tick after convergence a miss). The zero commands before
-    ``converged_tick`` are reported apart (``stop_fraction_before_convergence``)."""
+    ``converged_tick`` (a tick of the run: the bench's scenarios have one phase, so the summary's
+    tick after the last phase's start is the run's) are reported apart (``stop_fraction_before_convergence``)."""
     published = np.flatnonzero((data.pose_receive_ns >= 0).any(axis=1))
     published = published[1:-1]  # the first tick starts the run, the last is cut by the end
     cmd = data.commands[published]

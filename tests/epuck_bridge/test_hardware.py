@@ -2,6 +2,10 @@
 the test that publishes what the emulated wheels did: as poses (an external camera) or as rendered
 frames for the vision node the orchestrator starts."""
 
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -164,3 +168,27 @@ def test_fleet_mode_drives_every_robot_from_one_process(tmp_path, domain_id):
         rclpy.try_shutdown(context=context)
         for r in robots:
             r.close()
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_the_fleet_process_ends_cleanly_on_a_signal_and_stops_its_robots(tmp_path, domain_id, spawn, sig):
+    robot = PtyRobot('epuck1')
+    try:
+        hardware = tmp_path / 'epuck.yaml'
+        hardware.write_text(yaml.safe_dump({'command_rate': 50, 'robots': [{'agent': 0, 'device': robot.device}]}))
+        proc = subprocess.Popen([sys.executable, '-m', 'epuck_bridge.node', '--fleet', str(hardware), '--agents', '1'],
+                                env={**os.environ, 'ROS_DOMAIN_ID': str(domain_id)}, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        spawn.append(proc)
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if 'link to' in line and 'up' in line:
+                break
+        robot.emulator.commanded = [300, 300]  # as if a command had set the wheels turning
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 0, stderr
+        assert 'Traceback' not in stderr, stderr
+        assert robot.emulator.commanded == [0, 0]  # shutdown() stopped the wheels
+    finally:
+        robot.close()

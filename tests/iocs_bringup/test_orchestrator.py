@@ -96,6 +96,25 @@ def test_sigint_stops_every_process_and_leaves_a_readable_bag(scenario_path, tmp
     assert counts['/agent_0/pose'] > 0 and set(counts) == recorded_topics(scenario_path)
 
 
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_start_up_ends_the_run_as_interrupted(scenario_path, tmp_path, domain_id, spawn, sig):
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'iocs_bringup.cli', 'run', str(scenario_path), '--output', str(tmp_path),
+         '--domain-id', str(domain_id), '--no-record'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    spawn.append(proc)
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        if 'waiting for the graph' in line:  # every child spawned, none of them necessarily up
+            break
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout + stderr
+    assert 'INTERRUPTED' in stdout and 'Traceback' not in stderr, stdout + stderr
+    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    assert processes_mentioning(str(run_dir)) == []
+
+
 def test_bad_scenario_is_refused_before_anything_starts(scenario_path, tmp_path):
     bad = tmp_path / 'bad.yaml'
     bad.write_text(scenario_path.read_text().replace('agents: 4', 'agents: 5').replace(

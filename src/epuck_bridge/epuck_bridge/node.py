@@ -49,7 +49,7 @@ from iocs_agent import names, qos
 from iocs_agent.conversions import points_to_msg
 from iocs_agent.geometry import yaw_to_quaternion
 from iocs_agent.graph import PublisherWatch
-from iocs_agent.spin import NODE_DEFAULTS, run_node
+from iocs_agent.spin import NODE_DEFAULTS, StopSignals, run_node, spin
 
 #: Measured in bench/epuck_link.py: reading the sensors in every exchange costs little command rate.
 DEFAULT_PROXIMITY_EVERY = 1
@@ -254,32 +254,37 @@ def main(args: list[str] | None = None) -> int:
         return run_node(BridgeNode, 'epuck-bridge', args)
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     i = argv.index('--fleet')
     hardware_file = argv[i + 1]
     agents = int(argv[argv.index('--agents') + 1]) if '--agents' in argv else None
-    rclpy.init(args=[a for a in argv if a.startswith('--ros-args')] or None)
-    nodes: list[BridgeNode] = []
-    try:
-        if agents is None:
-            import yaml
-            robots = (yaml.safe_load(Path(hardware_file).read_text()) or {}).get('robots') or []
-            agents = len(robots)
-        nodes = fleet_nodes(hardware_file, agents)
-        executor = SingleThreadedExecutor()
-        for node in nodes:
-            executor.add_node(node)
-        executor.spin()
-    except (ValueError, OSError) as exc:
-        print(f'epuck-bridge: {exc}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for node in nodes:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    # Signals end the spin between callbacks (StopSignals), as in every other node process: rclpy's
+    # handlers raised KeyboardInterrupt inside rclpy calls here.
+    with StopSignals() as stop:
+        rclpy.init(args=[a for a in argv if a.startswith('--ros-args')] or None,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        nodes: list[BridgeNode] = []
+        try:
+            if agents is None:
+                import yaml
+                robots = (yaml.safe_load(Path(hardware_file).read_text()) or {}).get('robots') or []
+                agents = len(robots)
+            nodes = fleet_nodes(hardware_file, agents)
+            executor = SingleThreadedExecutor()
+            for node in nodes:
+                executor.add_node(node)
+            spin(executor, stop=stop)
+        except (ValueError, OSError) as exc:
+            print(f'epuck-bridge: {exc}', file=sys.stderr)
+            return 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            for node in nodes:
+                node.shutdown()
+                node.destroy_node()
+            rclpy.try_shutdown()
     return 0
 
 

@@ -30,6 +30,8 @@ def rotate(angle: ArrayLike, vector: ArrayLike) -> FloatArray:
 def rotate_by(cos: FloatArray, sin: FloatArray, vector: ArrayLike) -> FloatArray:
     """:func:`rotate` with the angle's cosine and sine given (reuse them when rotating often)."""
     vector = np.asarray(vector, dtype=float)
+    if vector.shape[-1:] != (2,):
+        raise ValueError(f'rotate: vectors must be (..., 2), got shape {vector.shape}')
     x, y = vector[..., 0], vector[..., 1]
     out = np.empty(np.broadcast(cos, x).shape + (2,))  # np.broadcast_shapes is Python: half the time of a small call
     np.multiply(cos, x, out=out[..., 0])

@@ -18,8 +18,8 @@ callbacks all run in the executor's thread (agents, simulator, referee, recorder
 (:data:`LEAN_EXECUTOR`): lock-step scenario A then needs 6-8 instead of 13 ms of CPU per tick and
 runs at 190-220 instead of 118 ticks/s (bench/scale.py, one invocation). Nodes with threads of
 their own (bridge, vision, camera, live view, replay, emulated robots) keep
-:data:`DEFAULT_EXECUTOR`. The faults it showed here before (it ignored SIGINT and SIGTERM, and
-busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
+:data:`DEFAULT_EXECUTOR`. The events executor's faults seen here before (it ignored SIGINT and
+SIGTERM, and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
 timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
 
 Signals: SIGINT and SIGTERM set a flag that ends the loop between two callbacks (at most
@@ -131,6 +131,7 @@ class StopSignals:
             raise KeyboardInterrupt
 
     def __enter__(self) -> StopSignals:
+        self.received, self._previous = None, {}
         for sig in self.SIGNALS:
             try:
                 self._previous[sig] = signal.signal(sig, self._on_signal)

@@ -190,33 +190,41 @@ class Host:
         context = rclpy.Context()
         keys = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'FASTRTPS_DEFAULT_PROFILES_FILE',
                 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER', 'FASTDDS_BUILTIN_TRANSPORTS')
-        with scoped_environment({k: self.env[k] for k in keys if k in self.env}):
-            rclpy.init(context=context, domain_id=opts.domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        self.signals.__enter__()
-        node: _HostNode | None = None
-        try:
-            node = _HostNode(self.name, context=context)
-            executor = rclpy.executors.SingleThreadedExecutor(context=context)
-            executor.add_node(node)
-            self._say(f'agents {",".join(map(str, opts.agents))}, ROS_DOMAIN_ID={opts.domain_id}, '
-                      f'{opts.discovery.describe()}')
-            while True:
-                text = self._wait_for_scenario(node, executor)
-                if text is None:
-                    return 2
-                self._serve_run(node, executor, text)
-                if opts.once:
-                    return 0
-        except KeyboardInterrupt:
-            self._say('interrupted')
-            return 0
-        finally:
-            stop_children([c for _, c in self.children])
-            self.children.clear()
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown(context=context)
-            self.signals.__exit__()
+        with self.signals:
+            with scoped_environment({k: self.env[k] for k in keys if k in self.env}):
+                rclpy.init(context=context, domain_id=opts.domain_id,
+                           signal_handler_options=SignalHandlerOptions.NO)
+            node: _HostNode | None = None
+            try:
+                node = _HostNode(self.name, context=context)
+                executor = rclpy.executors.SingleThreadedExecutor(context=context)
+                executor.add_node(node)
+                self._say(f'agents {",".join(map(str, opts.agents))}, ROS_DOMAIN_ID={opts.domain_id}, '
+                          f'{opts.discovery.describe()}')
+                while True:
+                    self.signals.check()
+                    text = self._wait_for_scenario(node, executor)
+                    if text is None:
+                        return 2
+                    self._serve_run(node, executor, text)
+                    if opts.once:
+                        return 0
+            except KeyboardInterrupt:
+                self._say('interrupted')
+                return 0
+            finally:
+                self.signals.raise_at_once = True  # nothing of rclpy runs while the agents are ended
+                try:
+                    stop_children([c for _, c in self.children])
+                except KeyboardInterrupt:  # another Ctrl-C: hurry
+                    self.signals.raise_at_once = False
+                    stop_children([c for _, c in self.children], grace=0.0)
+                finally:
+                    self.signals.raise_at_once = False
+                self.children.clear()
+                if node is not None:
+                    node.destroy_node()
+                rclpy.try_shutdown(context=context)
 
     def _wait_for_scenario(self, node: _HostNode, executor: Any) -> str | None:
         opts = self.options

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -346,7 +347,8 @@ class _Execution:
         self._stopped_devices: set[str] = set()
         self.discovery_server: DiscoveryServer | None = None
         self.startup_cpu: dict[str, float] = {}
-        # SIGINT and SIGTERM end the run like Ctrl-C, as KeyboardInterrupt at the next _check_children.
+        # SIGINT and SIGTERM end the run like Ctrl-C, as KeyboardInterrupt at the next safe point (after
+        # an executor wait, in _check_children, before each spawn).
         # (An explicit SIGINT handler, too: a process started as a background job of a script inherits
         # SIGINT as ignored, and Python's KeyboardInterrupt then never fires.)
         self.signals = StopSignals()
@@ -367,6 +369,7 @@ class _Execution:
         self.signals.__enter__()
         try:
             self._start_discovery_server()
+            self.signals.check()
             # This process joins the run's graph too (the monitor): same domain and discovery. Fast DDS
             # reads ROS_DISCOVERY_SERVER when the context's participant is made, with its first node.
             monitor_env = self._monitor_environment()
@@ -393,7 +396,8 @@ class _Execution:
         except KeyboardInterrupt:
             reason = 'interrupted'
         except (RunError, DiscoveryError) as exc:
-            reason = f'error: {exc}'
+            # A wait cut short by Ctrl-C (e.g. for the discovery server) may end in an error: interrupted.
+            reason = 'interrupted' if self.signals() else f'error: {exc}'
         finally:
             run_time = time.monotonic() - ticking if ticking is not None else 0.0
             cpu = {child.name: child.cpu_seconds() for _, child in self.children}
@@ -404,9 +408,12 @@ class _Execution:
             self.signals.raise_at_once = True  # nothing of rclpy runs while the children are ended
             try:
                 stop_children([c for _, c in self.children], last=[s.name for s in self.rig.by_role('recorder')])
-            except KeyboardInterrupt:  # a second Ctrl-C during teardown: finish it anyway
+            except KeyboardInterrupt:  # another Ctrl-C during teardown: hurry, but finish it
+                self.signals.raise_at_once = False
                 stop_children([c for _, c in self.children], grace=0.0, last_grace=2.0)
-            self.signals.raise_at_once = False
+                self._stop_killed_bridges()
+            finally:
+                self.signals.raise_at_once = False
             self._forward_child_errors()
             if monitor is not None:
                 monitor.destroy_node()
@@ -435,6 +442,7 @@ class _Execution:
                     missing = [str(p) for p in spec.start_after if not p.exists()]
                     raise RunError(f'{spec.name} waits for {", ".join(missing)}, which did not appear')
                 time.sleep(0.02)
+            self.signals.check()
             self.children.append((spec, self._spawn(spec, f'{spec.name}.log')))
 
     def _spawn(self, spec: ProcessSpec, log_name: str) -> Child:
@@ -695,6 +703,12 @@ class _Execution:
         self.children[k] = (spec, self._spawn(spec, f'{spec.name}.restart{count}.log'))
         self.event(f'{spec.name} exited with code {code} at tick {tick}; restarted ({count}/{MAX_RESTARTS}, '
                    f'log logs/{spec.name}.restart{count}.log)')
+
+    def _stop_killed_bridges(self) -> None:
+        """After a hurried teardown: stop the robots of bridges that were killed before they could."""
+        for spec, child in self.children:
+            if spec.role == 'bridge' and child.proc.returncode == -signal.SIGKILL:
+                self._dead_man(spec, child.proc.returncode)
 
     def _dead_man(self, spec: ProcessSpec, code: int) -> None:
         """A bridge died: its robot keeps its last speed (the firmware has no watchdog), so stop it here."""
