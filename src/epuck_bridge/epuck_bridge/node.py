@@ -31,6 +31,8 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +51,7 @@ from iocs_agent import names, qos
 from iocs_agent.conversions import points_to_msg
 from iocs_agent.geometry import yaw_to_quaternion
 from iocs_agent.graph import PublisherWatch
-from iocs_agent.spin import NODE_DEFAULTS, StopSignals, run_node, spin
+from iocs_agent.spin import NODE_DEFAULTS, run_node, run_nodes
 
 #: Measured in bench/epuck_link.py: reading the sensors in every exchange costs little command rate.
 DEFAULT_PROXIMITY_EVERY = 1
@@ -230,20 +232,30 @@ class BridgeNode(Node):
         self.core.stop()
 
 
-def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None,
-                command_publishers: str = '') -> list[BridgeNode]:
-    """One :class:`BridgeNode` per robot of a hardware file, to share one process and executor
-    (``command_publishers``: see the module docstring)."""
+def fleet_factories(hardware_file: str, num_agents: int, context: Any = None,
+                    command_publishers: str = '') -> list[Callable[[], BridgeNode]]:
+    """What makes one :class:`BridgeNode` per robot of a hardware file, to share one process and
+    executor (``command_publishers``: see the module docstring).
+
+    Raises:
+        HardwareError: the hardware file cannot be used.
+    """
     from rclpy.parameter import Parameter
 
     from epuck_bridge.config import load_hardware
 
     hw = load_hardware(hardware_file, num_agents)
-    return [BridgeNode(namespace=names.agent_namespace(r.agent), context=context, parameter_overrides=[
+    return [partial(BridgeNode, namespace=names.agent_namespace(r.agent), context=context, parameter_overrides=[
         Parameter('device', value=r.device), Parameter('command_rate', value=hw.command_rate),
         Parameter('watchdog', value=hw.watchdog), Parameter('generation', value=hw.generation),
         Parameter('command_publishers', value=command_publishers)])
         for r in hw.robots]
+
+
+def fleet_nodes(hardware_file: str, num_agents: int, context: Any = None,
+                command_publishers: str = '') -> list[BridgeNode]:
+    """The nodes of :func:`fleet_factories`."""
+    return [make() for make in fleet_factories(hardware_file, num_agents, context, command_publishers)]
 
 
 def main(args: list[str] | None = None) -> int:
@@ -252,40 +264,18 @@ def main(args: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if args is None else args)
     if '--fleet' not in argv:
         return run_node(BridgeNode, 'epuck-bridge', args)
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    i = argv.index('--fleet')
-    hardware_file = argv[i + 1]
-    agents = int(argv[argv.index('--agents') + 1]) if '--agents' in argv else None
-    # Signals end the spin between callbacks (StopSignals), as in every other node process: rclpy's
-    # handlers raised KeyboardInterrupt inside rclpy calls here.
-    with StopSignals() as stop:
-        rclpy.init(args=[a for a in argv if a.startswith('--ros-args')] or None,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        nodes: list[BridgeNode] = []
-        try:
-            if agents is None:
-                import yaml
-                robots = (yaml.safe_load(Path(hardware_file).read_text()) or {}).get('robots') or []
-                agents = len(robots)
-            nodes = fleet_nodes(hardware_file, agents)
-            executor = SingleThreadedExecutor()
-            for node in nodes:
-                executor.add_node(node)
-            spin(executor, stop=stop)
-        except (ValueError, OSError) as exc:
-            print(f'epuck-bridge: {exc}', file=sys.stderr)
-            return 2
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            for node in nodes:
-                node.shutdown()
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return 0
+    hardware_file = argv[argv.index('--fleet') + 1]
+    try:
+        agents = int(argv[argv.index('--agents') + 1]) if '--agents' in argv else None
+        if agents is None:
+            import yaml
+            robots = (yaml.safe_load(Path(hardware_file).read_text()) or {}).get('robots') or []
+            agents = len(robots)
+        factories = fleet_factories(hardware_file, agents)
+    except (ValueError, OSError) as exc:
+        print(f'epuck-bridge: {exc}', file=sys.stderr)
+        return 2
+    return run_nodes(factories, 'epuck-bridge', args)
 
 
 if __name__ == '__main__':
