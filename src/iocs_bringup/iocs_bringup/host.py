@@ -41,7 +41,14 @@ from iocs_agent.conversions import stamp_to_ns
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario, scenario_from_yaml
 from iocs_agent.spin import StopSignals
-from iocs_bringup.processes import Child, Discovery, node_argv, scoped_environment, stop_children
+from iocs_bringup.processes import (
+    Child,
+    Discovery,
+    node_argv,
+    scoped_environment,
+    stop_children,
+    stop_children_hurried_by,
+)
 from iocs_bringup.rig import ProcessSpec, Rig, RigError, RigOptions, backend_for, ros_parameters
 from iocs_bringup.rig import rig_for as build_rig
 
@@ -213,14 +220,7 @@ class Host:
                 self._say('interrupted')
                 return 0
             finally:
-                self.signals.raise_at_once = True  # nothing of rclpy runs while the agents are ended
-                try:
-                    stop_children([c for _, c in self.children])
-                except KeyboardInterrupt:  # another Ctrl-C: hurry
-                    self.signals.raise_at_once = False
-                    stop_children([c for _, c in self.children], grace=0.0)
-                finally:
-                    self.signals.raise_at_once = False
+                stop_children_hurried_by(self.signals, [c for _, c in self.children])
                 self.children.clear()
                 if node is not None:
                     node.destroy_node()

@@ -55,7 +55,7 @@ from iocs_bringup.processes import (
     interface_address,
     node_argv,
     scoped_environment,
-    stop_children,
+    stop_children_hurried_by,
 )
 from iocs_bringup.rig import (
     Backend,
@@ -405,15 +405,9 @@ class _Execution:
                 # The recorder may be a few messages behind; they are lost once their publishers exit.
                 # (In lock-step the sim holds at its last tick meanwhile.)
                 time.sleep(DRAIN_SECONDS)
-            self.signals.raise_at_once = True  # nothing of rclpy runs while the children are ended
-            try:
-                stop_children([c for _, c in self.children], last=[s.name for s in self.rig.by_role('recorder')])
-            except KeyboardInterrupt:  # another Ctrl-C during teardown: hurry, but finish it
-                self.signals.raise_at_once = False
-                stop_children([c for _, c in self.children], grace=0.0, last_grace=2.0)
+            if stop_children_hurried_by(self.signals, [c for _, c in self.children],
+                                        last=[s.name for s in self.rig.by_role('recorder')]):
                 self._stop_killed_bridges()
-            finally:
-                self.signals.raise_at_once = False
             self._forward_child_errors()
             if monitor is not None:
                 monitor.destroy_node()

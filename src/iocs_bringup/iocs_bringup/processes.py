@@ -24,6 +24,10 @@ import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # iocs_agent.spin imports rclpy; tests/conftest.py imports this module before the ROS environment is set
+    from iocs_agent.spin import StopSignals
 
 _ROS_ERROR = re.compile(r'\[(ERROR|FATAL)\] \[[0-9.]+\] \[[^\]]*\]: (.*)')
 _PYTHON_ERROR = re.compile(r'^([A-Za-z_.]*(Error|Exception)|[a-z-]+): .+')
@@ -402,6 +406,22 @@ class Child:
             self.proc.kill()
             self.proc.wait()
         self.log.close()
+
+
+def stop_children_hurried_by(signals: StopSignals, children: list[Child], last: Iterable[str] = ()) -> bool:
+    """:func:`stop_children`, hurried (no grace, 2 s for ``last``) by a SIGINT or SIGTERM meanwhile: a
+    second Ctrl-C. Returns whether it was hurried (SIGKILLed children may need cleaning up after)."""
+    last = list(last)
+    signals.raise_at_once = True  # nothing of rclpy runs while the children are ended
+    try:
+        stop_children(children, last=last)
+        return False
+    except KeyboardInterrupt:
+        signals.raise_at_once = False  # a third signal waits
+        stop_children(children, last=last, grace=0.0, last_grace=2.0)
+        return True
+    finally:
+        signals.raise_at_once = False
 
 
 def stop_children(children: list[Child], last: Iterable[str] = (), grace: float = 5.0,
