@@ -26,7 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # iocs_agent.spin imports rclpy; tests/conftest.py imports this module before the ROS environment is set
+# iocs_agent.spin imports rclpy; tests/conftest.py imports this module before the ROS environment is set.
+if TYPE_CHECKING:
     from iocs_agent.spin import StopSignals
 
 _ROS_ERROR = re.compile(r'\[(ERROR|FATAL)\] \[[0-9.]+\] \[[^\]]*\]: (.*)')
