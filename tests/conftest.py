@@ -22,6 +22,10 @@ os.environ['ROS_DOMAIN_ID'] = str(_SESSION_DOMAIN.domain_id)
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / 'config' / 'scenarios'
+# A convergence box [px] that scenario A never enters (its errors settle at 1.4-4.8 mm, 0.6-1.9 px): a
+# lock-step run of it goes on for about 1000 ticks, until it is taken for a deadlock. Tests that act on
+# a running run use it: it converges at tick 188, which the events executor reaches in about a second.
+NEVER_BOX_PX = 0.1
 
 
 @pytest.fixture

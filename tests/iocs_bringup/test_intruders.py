@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import REPO, SCENARIOS, processes_mentioning
+from conftest import NEVER_BOX_PX, REPO, SCENARIOS, processes_mentioning
 
 from iocs_bringup.orchestrator import run
 from iocs_bringup.processes import ros_environment
@@ -112,7 +112,8 @@ def test_a_stopped_agent_stalls_a_lockstep_run_which_ends_with_the_reason(tmp_pa
     box = {}
 
     def target():
-        box['result'] = run(SCENARIOS / 'paper_static.yaml', ['run.wall_timeout=120', 'run.max_ticks=100000'],
+        box['result'] = run(SCENARIOS / 'paper_static.yaml', ['run.wall_timeout=120', 'run.max_ticks=100000',
+                                                             f'run.convergence_box={NEVER_BOX_PX}'],
                             output_dir=tmp_path, domain_id=domain_id, progress=lines.append)
     thread = threading.Thread(target=target)
     thread.start()
@@ -137,7 +138,8 @@ def test_a_stopped_camera_ends_a_camera_run_naming_the_robots_without_poses(tmp_
     box = {}
 
     def target():
-        box['result'] = run(SCENARIOS / 'paper_static.yaml', ['run.wall_timeout=120', 'run.max_ticks=100000'],
+        box['result'] = run(SCENARIOS / 'paper_static.yaml', ['run.wall_timeout=120', 'run.max_ticks=100000',
+                                                             f'run.convergence_box={NEVER_BOX_PX}'],
                             output_dir=tmp_path, domain_id=domain_id, camera=True, progress=lines.append)
     thread = threading.Thread(target=target)
     thread.start()

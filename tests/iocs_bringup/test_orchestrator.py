@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import SCENARIOS, processes_mentioning
+from conftest import NEVER_BOX_PX, SCENARIOS, processes_mentioning
 from rosbags.highlevel import AnyReader
 from rtps_sniffer import RtpsSniffer, external_interfaces
 
@@ -78,7 +78,8 @@ def test_the_paper_dynamic_scenario_converges_through_its_switch(tmp_path, domai
 def test_sigint_stops_every_process_and_leaves_a_readable_bag(scenario_path, tmp_path, domain_id, spawn):
     proc = subprocess.Popen(
         [sys.executable, '-m', 'iocs_bringup.cli', 'run', str(scenario_path), '--output', str(tmp_path),
-         '--domain-id', str(domain_id), '--set', 'run.max_ticks=100000'],
+         '--domain-id', str(domain_id), '--set', 'run.max_ticks=100000',
+         '--set', f'run.convergence_box={NEVER_BOX_PX}'],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     spawn.append(proc)
     deadline = time.monotonic() + 60
