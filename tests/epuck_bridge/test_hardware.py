@@ -189,6 +189,6 @@ def test_the_fleet_process_ends_cleanly_on_a_signal_and_stops_its_robots(tmp_pat
         _, stderr = proc.communicate(timeout=60)
         assert proc.returncode == 0, stderr
         assert 'Traceback' not in stderr, stderr
-        assert robot.emulator.commanded == [0, 0]  # shutdown() stopped the wheels
+        assert robot.emulator.commanded == [0, 0]  # stopped: no command came, and shutdown() stops them too
     finally:
         robot.close()

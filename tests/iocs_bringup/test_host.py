@@ -1,7 +1,7 @@
 """``iocs host`` on this machine's loopback: the multi-host path without network namespaces.
 
-tests/test_multihost.py runs the same on three "hosts" in namespaces, and skips where it cannot
-make them; this file runs wherever ROS does, so ``iocs host`` is exercised on every machine.
+tests/iocs_bringup/test_multihost.py runs the same on three "hosts" in namespaces, and skips where it
+cannot make them; this file runs wherever ROS does, so ``iocs host`` is exercised on every machine.
 """
 
 from __future__ import annotations
