@@ -1,6 +1,14 @@
-"""Messages <-> arrays: the one translation between ROS messages and the pure modules."""
+"""Messages <-> arrays: the one translation between ROS messages and the pure modules.
+
+The per-tick messages (poses, agent states, commands) also come as CDR bytes (:mod:`iocs_agent.wire`):
+the agents and the simulator publish and take those (``*_bytes``, ``*_fields``); the other nodes use
+the message objects. Both forms go through the same checks here.
+"""
 
 from __future__ import annotations
+
+import math
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -11,6 +19,20 @@ from iocs_agent.formation import Formation, Phase
 from iocs_agent.geometry import quaternion_to_yaw, yaw_to_quaternion
 from iocs_agent.names import LOST_FRAME, WORLD_FRAME
 from iocs_agent.runtime import CommandOut, StateOut
+from iocs_agent.wire import (
+    PoseArrayFields,
+    PoseFields,
+    StateFields,
+    UnsupportedEncodingError,
+    decode_agent_state,
+    decode_pose_array,
+    decode_pose_stamped,
+    decode_twist,
+    encode_agent_state,
+    encode_pose_array,
+    encode_pose_stamped,
+    encode_twist,
+)
 from iocs_msgs.msg import AgentState, FormationGoal, FormationPhase
 
 FloatArray = NDArray[np.float64]
@@ -37,6 +59,11 @@ def pose_to_msg(pose: FloatArray, stamp_ns: int) -> PoseStamped:
     return msg
 
 
+def pose_to_bytes(pose: FloatArray, stamp_ns: int) -> bytes:
+    """:func:`pose_to_msg` as the CDR bytes of the message (for ``Publisher.publish``)."""
+    return encode_pose_stamped(stamp_ns, WORLD_FRAME, float(pose[0]), float(pose[1]), yaw_to_quaternion(float(pose[2])))
+
+
 def lost_pose_msg(stamp_ns: int) -> PoseStamped:
     """The "not seen in the frame of this stamp" message of a pose topic: frame ``lost``, NaN position."""
     msg = PoseStamped()
@@ -47,28 +74,54 @@ def lost_pose_msg(stamp_ns: int) -> PoseStamped:
     return msg
 
 
-def is_lost(msg: PoseStamped) -> bool:
+def _deserialize(data: bytes | bytearray | memoryview, msg_type: type) -> Any:
+    """rclpy's deserialisation, for payloads :mod:`iocs_agent.wire` does not read (imported here: the
+    offline tools import this module without rclpy)."""
+    from rclpy.serialization import deserialize_message
+
+    try:
+        return deserialize_message(bytes(data), msg_type)
+    except Exception as exc:  # rclpy raises RuntimeError or its own error types
+        raise ValueError(f'not a {msg_type.__name__}: {exc}') from None
+
+
+def pose_fields(msg: PoseStamped | bytes) -> PoseFields:
+    """The fields of a PoseStamped, given as the message or as its CDR bytes (raw subscription).
+
+    Raises:
+        ValueError: bytes that are not a PoseStamped.
+    """
+    if isinstance(msg, bytes | bytearray | memoryview):
+        try:
+            return decode_pose_stamped(msg)
+        except UnsupportedEncodingError:
+            msg = _deserialize(msg, PoseStamped)
+    q, p = msg.pose.orientation, msg.pose.position
+    return PoseFields(stamp_to_ns(msg.header.stamp), msg.header.frame_id, p.x, p.y, q.x, q.y, q.z, q.w)
+
+
+def is_lost(msg: PoseStamped | PoseFields) -> bool:
     """Whether a pose message says its robot was not seen (see :func:`lost_pose_msg`)."""
-    return msg.header.frame_id == LOST_FRAME
+    return (msg.frame_id if isinstance(msg, PoseFields) else msg.header.frame_id) == LOST_FRAME
 
 
-def msg_to_pose(msg: PoseStamped, frame: str | None = WORLD_FRAME) -> FloatArray:
-    """(x, y, heading) of a PoseStamped; the heading is in [-pi, pi].
+def msg_to_pose(msg: PoseStamped | PoseFields, frame: str | None = WORLD_FRAME) -> FloatArray:
+    """(x, y, heading) of a PoseStamped (or its :func:`pose_fields`); the heading is in [-pi, pi].
 
     Raises:
         ValueError: the pose is not in ``frame`` (None: any), or its position or quaternion is not
             finite, or the quaternion is far from unit length (not a rotation).
     """
-    if frame is not None and msg.header.frame_id != frame:
-        raise ValueError(f'pose in frame {msg.header.frame_id[:40]!r}, expected {frame!r}')
-    q = msg.pose.orientation
-    parts = (msg.pose.position.x, msg.pose.position.y, q.x, q.y, q.z, q.w)
-    if not all(np.isfinite(parts)):
+    f = msg if isinstance(msg, PoseFields) else pose_fields(msg)
+    if frame is not None and f.frame_id != frame:
+        raise ValueError(f'pose in frame {f.frame_id[:40]!r}, expected {frame!r}')
+    parts = (f.x, f.y, f.qx, f.qy, f.qz, f.qw)
+    if not all(math.isfinite(v) for v in parts):
         raise ValueError(f'pose has non-finite parts: {parts}')
-    norm = float(np.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w))
+    norm = math.sqrt(f.qx * f.qx + f.qy * f.qy + f.qz * f.qz + f.qw * f.qw)
     if abs(norm - 1.0) > 0.01:
         raise ValueError(f'pose orientation is not a unit quaternion (norm {norm:.3g})')
-    return np.array([msg.pose.position.x, msg.pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+    return np.array([f.x, f.y, quaternion_to_yaw(f.qx, f.qy, f.qz, f.qw)])
 
 
 #: Most things a PoseArray of sensed robots or obstacle points may hold (a 64-robot fleet, 8 IR points).
@@ -89,27 +142,50 @@ def points_to_msg(points: FloatArray, stamp_ns: int, frame: str) -> PoseArray:
     return msg
 
 
-def msg_to_points(msg: PoseArray, frame: str) -> FloatArray:
-    """(M, 3) ``(x, y, heading)`` of a PoseArray of sensed things in ``frame``.
+def points_to_bytes(points: FloatArray, stamp_ns: int, frame: str) -> bytes:
+    """:func:`points_to_msg` as the CDR bytes of the message."""
+    return encode_pose_array(stamp_ns, frame, [(float(x), float(y), yaw_to_quaternion(float(heading)))
+                                               for x, y, heading in np.asarray(points, dtype=float).reshape(-1, 3)])
+
+
+def points_fields(msg: PoseArray | bytes) -> PoseArrayFields:
+    """The fields of a PoseArray of sensed things, given as the message or as its CDR bytes.
+
+    Raises:
+        ValueError: bytes that are not a PoseArray, or more than :data:`MAX_SENSED` entries.
+    """
+    if isinstance(msg, bytes | bytearray | memoryview):
+        try:
+            return decode_pose_array(msg, MAX_SENSED)
+        except UnsupportedEncodingError:
+            msg = _deserialize(msg, PoseArray)
+    if len(msg.poses) > MAX_SENSED:
+        raise ValueError(f'{len(msg.poses)} sensed points, at most {MAX_SENSED}')
+    rows = tuple((p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+                  p.orientation.w) for p in msg.poses)
+    return PoseArrayFields(stamp_to_ns(msg.header.stamp), msg.header.frame_id, rows)
+
+
+def msg_to_points(msg: PoseArray | PoseArrayFields | bytes, frame: str) -> FloatArray:
+    """(M, 3) ``(x, y, heading)`` of a PoseArray of sensed things in ``frame`` (the message, its
+    :func:`points_fields` or its CDR bytes).
 
     Raises:
         ValueError: another frame, more than :data:`MAX_SENSED` entries, or a non-finite or
             non-rotation entry.
     """
-    if msg.header.frame_id != frame:
-        raise ValueError(f'sensed points in frame {msg.header.frame_id[:40]!r}, expected {frame!r}')
-    if len(msg.poses) > MAX_SENSED:
-        raise ValueError(f'{len(msg.poses)} sensed points, at most {MAX_SENSED}')
-    out = np.empty((len(msg.poses), 3))
-    for k, pose in enumerate(msg.poses):
-        q = pose.orientation
-        parts = (pose.position.x, pose.position.y, q.x, q.y, q.z, q.w)
-        if not all(np.isfinite(parts)):
+    f = msg if isinstance(msg, PoseArrayFields) else points_fields(msg)
+    if f.frame_id != frame:
+        raise ValueError(f'sensed points in frame {f.frame_id[:40]!r}, expected {frame!r}')
+    out = np.empty((len(f.poses), 3))
+    for k, (x, y, _z, qx, qy, qz, qw) in enumerate(f.poses):
+        parts = (x, y, qx, qy, qz, qw)
+        if not all(math.isfinite(v) for v in parts):
             raise ValueError(f'sensed point {k} has non-finite parts: {parts}')
-        norm = float(np.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w))
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if abs(norm - 1.0) > 0.01:
             raise ValueError(f'sensed point {k}: orientation is not a unit quaternion (norm {norm:.3g})')
-        out[k] = (pose.position.x, pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w))
+        out[k] = (x, y, quaternion_to_yaw(qx, qy, qz, qw))
     return out
 
 
@@ -130,6 +206,31 @@ def state_to_msg(agent_id: int, out: StateOut) -> AgentState:
     return msg
 
 
+def state_to_bytes(agent_id: int, out: StateOut) -> bytes:
+    """:func:`state_to_msg` as the CDR bytes of the message."""
+    return encode_agent_state(
+        out.stamp_ns, WORLD_FRAME, agent_id, out.tick,
+        (float(out.position_estimate[0]), float(out.position_estimate[1])), float(out.psi),
+        (float(out.intermediate_point[0]), float(out.intermediate_point[1])),
+        (float(out.held_target[0]), float(out.held_target[1])))
+
+
+def state_fields(msg: AgentState | bytes) -> StateFields:
+    """The fields of an AgentState, given as the message or as its CDR bytes.
+
+    Raises:
+        ValueError: bytes that are not an AgentState.
+    """
+    if isinstance(msg, bytes | bytearray | memoryview):
+        try:
+            return decode_agent_state(msg)
+        except UnsupportedEncodingError:
+            msg = _deserialize(msg, AgentState)
+    p, r, s = msg.position_estimate, msg.intermediate_point, msg.held_target
+    return StateFields(stamp_to_ns(msg.header.stamp), msg.header.frame_id, int(msg.agent_id), int(msg.tick),
+                       (p.x, p.y), float(msg.psi), (r.x, r.y), (s.x, s.y))
+
+
 def command_to_msg(command: CommandOut | None) -> Twist:
     """A Twist of a command; ``None`` gives the stop command."""
     msg = Twist()
@@ -137,6 +238,26 @@ def command_to_msg(command: CommandOut | None) -> Twist:
         msg.linear.x = command.linear
         msg.angular.z = command.angular
     return msg
+
+
+def command_to_bytes(command: CommandOut | None) -> bytes:
+    """:func:`command_to_msg` as the CDR bytes of the message."""
+    return encode_twist(0.0, 0.0) if command is None else encode_twist(float(command.linear), float(command.angular))
+
+
+def command_fields(msg: Twist | bytes) -> tuple[float, float]:
+    """(linear x [m/s], angular z [rad/s]) of a Twist, given as the message or as its CDR bytes.
+
+    Raises:
+        ValueError: bytes that are not a Twist.
+    """
+    if isinstance(msg, bytes | bytearray | memoryview):
+        try:
+            twist = decode_twist(msg)
+            return twist[0], twist[5]
+        except UnsupportedEncodingError:
+            msg = _deserialize(msg, Twist)
+    return msg.linear.x, msg.angular.z
 
 
 def formation_to_msg(formation: Formation, dt: float, stamp_ns: int) -> FormationGoal:

@@ -18,7 +18,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import msg_to_pose, points_to_msg, stamp_to_ns
+from iocs_agent.conversions import msg_to_pose, points_to_bytes, stamp_to_ns
 from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import Scenario, load_scenario
 from iocs_agent.sensing import nearby_robots, nearby_robots_of, other_robots
@@ -64,8 +64,7 @@ class NearbyPublishers:
         nearby, near = nearby_robots(filled, self.radius)
         near &= seen_mask[self.others]
         for i in np.flatnonzero(seen_mask):
-            msg = points_to_msg(nearby[i][near[i]], stamp_ns, names.body_frame(int(i)))
-            self.publishers[i].publish(msg)
+            self.publishers[i].publish(points_to_bytes(nearby[i][near[i]], stamp_ns, names.body_frame(int(i))))
 
 
 class NearbyNode(Node):
@@ -108,7 +107,7 @@ class NearbyNode(Node):
         seen = self.stamps >= stamp - self.max_age_ns
         nearby, near = nearby_robots_of(np.where(seen[:, None], self.poses, 0.0), agent, self.out.radius)
         mask = near & seen[self.out.others[agent]]
-        self.out.publishers[agent].publish(points_to_msg(nearby[mask], stamp, names.body_frame(agent)))
+        self.out.publishers[agent].publish(points_to_bytes(nearby[mask], stamp, names.body_frame(agent)))
 
 
 def main(args: list[str] | None = None) -> int:

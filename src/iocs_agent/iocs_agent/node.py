@@ -38,13 +38,16 @@ from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import (
-    command_to_msg,
+    command_to_bytes,
     is_lost,
     msg_to_formation,
     msg_to_points,
     msg_to_pose,
+    points_fields,
+    pose_fields,
     stamp_to_ns,
-    state_to_msg,
+    state_fields,
+    state_to_bytes,
 )
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy
@@ -123,20 +126,23 @@ class AgentNode(Node):
         neighbour_qos = qos.subscriber_qos(self.mode)
         if self.mode != 'lockstep' and self.policy.pairing != 'latest':
             neighbour_qos.depth = NEIGHBOUR_DEPTH
+        # Poses and states arrive as their CDR bytes (raw), read by iocs_agent.wire: rclpy's message objects
+        # cost more per message than the control law.
         for agent in [self.agent_id, *self.neighbours]:
             self.create_subscription(PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
-                                     sub_qos if agent == self.agent_id else neighbour_qos, event_callbacks=sub_events)
+                                     sub_qos if agent == self.agent_id else neighbour_qos, event_callbacks=sub_events,
+                                     raw=True)
         for agent in self.neighbours:
             self.create_subscription(AgentState, names.state_topic(agent), lambda msg, a=agent: self._on_state(a, msg),
-                                     neighbour_qos, event_callbacks=sub_events)
+                                     neighbour_qos, event_callbacks=sub_events, raw=True)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
         self.safety = self.scenario.safety if self.scenario.safety.kind is not SafetyKind.NONE else None
         if self.safety is not None:  # the own robot's sensing: never another agent's topics
             self.create_subscription(PoseArray, names.nearby_topic(self.agent_id), self._on_nearby, sub_qos,
-                                     event_callbacks=sub_events)
+                                     event_callbacks=sub_events, raw=True)
             self.create_subscription(PoseArray, names.proximity_topic(self.agent_id), self._on_proximity,
-                                     qos.subscriber_qos('free'), event_callbacks=sub_events)
+                                     qos.subscriber_qos('free'), event_callbacks=sub_events, raw=True)
         self._watch = PublisherWatch(self)
         if bool(self.get_parameter('check_publishers').value):
             self.create_timer(1.0, self._check_publishers)
@@ -176,7 +182,7 @@ class AgentNode(Node):
     def _stop_for_good(self) -> None:
         self._pending = None
         self._stopped = True
-        self.cmd_pub.publish(command_to_msg(None))
+        self.cmd_pub.publish(command_to_bytes(None))
 
     # -- callbacks ---------------------------------------------------------------------------
 
@@ -207,25 +213,26 @@ class AgentNode(Node):
         if len(self._early) < _MAX_EARLY_MESSAGES:
             self._early.append(replay)
 
-    def _on_pose(self, agent: int, msg: PoseStamped) -> None:
+    def _on_pose(self, agent: int, data: bytes) -> None:
         if self.intruder:
             return
         if self.core is None:
-            self._defer(lambda: self._on_pose(agent, msg))
+            self._defer(lambda: self._on_pose(agent, data))
             return
         now = self.get_clock().now().nanoseconds
         try:
+            msg = pose_fields(data)
             if is_lost(msg):
                 if self.mode != 'lockstep':
                     return  # free-running: a robot without poses stops by staleness
-                out = self.core.on_lost(agent, stamp_to_ns(msg.header.stamp))
+                out = self.core.on_lost(agent, msg.stamp_ns)
             else:
-                out = self.core.on_pose(agent, stamp_to_ns(msg.header.stamp), msg_to_pose(msg), now_ns=now)
+                out = self.core.on_pose(agent, msg.stamp_ns, msg_to_pose(msg), now_ns=now)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
             return
         if out is not None:
-            self.state_pub.publish(state_to_msg(self.agent_id, out))
+            self.state_pub.publish(state_to_bytes(self.agent_id, out))
         if self.mode == 'lockstep':
             self._try_lockstep()
         elif out is not None:
@@ -235,16 +242,17 @@ class AgentNode(Node):
                 self._stop(problem)
             else:
                 self._stopped = False
-                self.cmd_pub.publish(command_to_msg(command))
+                self.cmd_pub.publish(command_to_bytes(command))
 
-    def _on_nearby(self, msg: PoseArray) -> None:
+    def _on_nearby(self, data: bytes) -> None:
         if self.intruder:
             return
         if self.core is None:
-            self._defer(lambda: self._on_nearby(msg))
+            self._defer(lambda: self._on_nearby(data))
             return
         try:
-            self.core.on_nearby(stamp_to_ns(msg.header.stamp), msg_to_points(msg, names.body_frame(self.agent_id)),
+            msg = points_fields(data)
+            self.core.on_nearby(msg.stamp_ns, msg_to_points(msg, names.body_frame(self.agent_id)),
                                 now_ns=self.get_clock().now().nanoseconds)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a nearby-robots message: {exc}', throttle_duration_sec=5.0)
@@ -252,29 +260,29 @@ class AgentNode(Node):
         if self.mode == 'lockstep':
             self._try_lockstep()
 
-    def _on_proximity(self, msg: PoseArray) -> None:
+    def _on_proximity(self, data: bytes) -> None:
         if self.intruder or self.core is None:
             return
         try:
-            self.core.on_proximity(msg_to_points(msg, names.body_frame(self.agent_id)),
+            self.core.on_proximity(msg_to_points(data, names.body_frame(self.agent_id)),
                                    self.get_clock().now().nanoseconds)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a proximity message: {exc}', throttle_duration_sec=5.0)
 
-    def _on_state(self, agent: int, msg: AgentState) -> None:
+    def _on_state(self, agent: int, data: bytes) -> None:
         if self.intruder:
             return
         if self.core is None:
-            self._defer(lambda: self._on_state(agent, msg))
+            self._defer(lambda: self._on_state(agent, data))
             return
-        p = msg.position_estimate
         try:
-            if msg.header.frame_id != names.WORLD_FRAME or msg.agent_id != agent:
-                raise InputError(f'state of agent {msg.agent_id} in frame {msg.header.frame_id[:40]!r} on the topic '
+            msg = state_fields(data)
+            if msg.frame_id != names.WORLD_FRAME or msg.agent_id != agent:
+                raise InputError(f'state of agent {msg.agent_id} in frame {msg.frame_id[:40]!r} on the topic '
                                  f'of agent {agent}')
-            self.core.on_state(agent, int(msg.tick), [p.x, p.y], msg.psi, now_ns=self.get_clock().now().nanoseconds,
-                               stamp_ns=stamp_to_ns(msg.header.stamp))
-        except InputError as exc:
+            self.core.on_state(agent, msg.tick, msg.position_estimate, msg.psi,
+                               now_ns=self.get_clock().now().nanoseconds, stamp_ns=msg.stamp_ns)
+        except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a state: {exc}', throttle_duration_sec=5.0)
             return
         if self.mode == 'lockstep':
@@ -307,7 +315,7 @@ class AgentNode(Node):
         if self.cmd_pub.get_subscription_count() == 0:
             self._retry.reset()
             return
-        self.cmd_pub.publish(command_to_msg(self._pending))
+        self.cmd_pub.publish(command_to_bytes(self._pending))
         self._pending = None
         self._retry.cancel()
 
@@ -325,12 +333,12 @@ class AgentNode(Node):
         if not self._stopped:
             self.get_logger().warning(f'stopping the robot: {why}', throttle_duration_sec=2.0)
         self._stopped = True
-        self.cmd_pub.publish(command_to_msg(None))
+        self.cmd_pub.publish(command_to_bytes(None))
 
     def shutdown(self) -> None:
         """Send a stop command (free-running) before the node goes away."""
         if self.mode == 'free' and rclpy.ok(context=self.context):
-            self.cmd_pub.publish(command_to_msg(None))
+            self.cmd_pub.publish(command_to_bytes(None))
 
 
 def main(args: list[str] | None = None) -> int:

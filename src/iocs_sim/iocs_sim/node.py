@@ -37,7 +37,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import msg_to_formation, ns_to_stamp, pose_to_msg, stamp_to_ns
+from iocs_agent.conversions import command_fields, msg_to_formation, ns_to_stamp, pose_to_bytes, stamp_to_ns
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.nearby import NearbyPublishers
 from iocs_agent.runtime import tick_of_stamp
@@ -100,7 +100,7 @@ class SimNode(Node):
         self.nearby = NearbyPublishers(self, sc, enabled=not str(self.get_parameter('pose_prefix').value))
         self.cmd_subs = [
             self.create_subscription(Twist, names.cmd_topic(i), lambda m, i=i: self._on_cmd(i, m),
-                                     qos.command_qos(self.mode), event_callbacks=qos.no_sub_events())
+                                     qos.command_qos(self.mode), event_callbacks=qos.no_sub_events(), raw=True)
             for i in range(self.n)
         ]
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
@@ -160,8 +160,13 @@ class SimNode(Node):
 
     # -- stepping ----------------------------------------------------------------------------
 
-    def _on_cmd(self, agent: int, msg: Twist) -> None:
-        command = np.array([msg.linear.x, msg.angular.z])
+    def _on_cmd(self, agent: int, data: bytes) -> None:
+        """A command of ``agent`` as the CDR bytes of its Twist (raw subscription, see iocs_agent.wire)."""
+        try:
+            command = np.array(command_fields(data))
+        except ValueError as exc:
+            self.get_logger().error(f'agent {agent}: ignoring a command: {exc}', throttle_duration_sec=5.0)
+            command = np.zeros(2)
         if not np.all(np.isfinite(command)):
             self.get_logger().error(f'agent {agent}: ignoring a non-finite command {command.tolist()}',
                                     throttle_duration_sec=5.0)
@@ -214,7 +219,7 @@ class SimNode(Node):
             self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp_ns)))
         self.nearby.publish(self.poses, stamp_ns)
         for pub, pose in zip(self.pose_pubs, self.poses, strict=True):
-            pub.publish(pose_to_msg(pose, stamp_ns))
+            pub.publish(pose_to_bytes(pose, stamp_ns))
 
 
 def main(args: list[str] | None = None) -> int:
