@@ -53,7 +53,7 @@ from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy
 from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
-from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, clock_ns, run_node
 from iocs_msgs.msg import AgentState, FormationGoal
 
 _MAX_EARLY_MESSAGES = 10_000
@@ -93,6 +93,7 @@ class AgentNode(Node):
             description="comma-separated full names of the pose topics' only publishers ('': any)"))
         self.declare_parameter('check_publishers', True, ParameterDescriptor(
             description='stop the robot when a node that is not part of the run publishes an input'))
+        self._now_ns = clock_ns(self)
         self.agent_id = int(self.get_parameter('agent_id').value)
         path = str(self.get_parameter('scenario_file').value)
         if not path:
@@ -219,7 +220,7 @@ class AgentNode(Node):
         if self.core is None:
             self._defer(lambda: self._on_pose(agent, data))
             return
-        now = self.get_clock().now().nanoseconds
+        now = self._now_ns()
         try:
             msg = pose_fields(data)
             if is_lost(msg):
@@ -253,7 +254,7 @@ class AgentNode(Node):
         try:
             msg = points_fields(data)
             self.core.on_nearby(msg.stamp_ns, msg_to_points(msg, names.body_frame(self.agent_id)),
-                                now_ns=self.get_clock().now().nanoseconds)
+                                now_ns=self._now_ns())
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a nearby-robots message: {exc}', throttle_duration_sec=5.0)
             return
@@ -265,7 +266,7 @@ class AgentNode(Node):
             return
         try:
             self.core.on_proximity(msg_to_points(data, names.body_frame(self.agent_id)),
-                                   self.get_clock().now().nanoseconds)
+                                   self._now_ns())
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a proximity message: {exc}', throttle_duration_sec=5.0)
 
@@ -281,7 +282,7 @@ class AgentNode(Node):
                 raise InputError(f'state of agent {msg.agent_id} in frame {msg.frame_id[:40]!r} on the topic '
                                  f'of agent {agent}')
             self.core.on_state(agent, msg.tick, msg.position_estimate, msg.psi,
-                               now_ns=self.get_clock().now().nanoseconds, stamp_ns=msg.stamp_ns)
+                               now_ns=self._now_ns(), stamp_ns=msg.stamp_ns)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a state: {exc}', throttle_duration_sec=5.0)
             return
@@ -326,7 +327,7 @@ class AgentNode(Node):
         if self.core is None or self._stopped:
             return
         latest = self.core.latest_pose_stamp(self.agent_id)
-        if latest is None or self.get_clock().now().nanoseconds - latest > self.stale_after_ns:
+        if latest is None or self._now_ns() - latest > self.stale_after_ns:
             self._stop('own pose stopped arriving')
 
     def _stop(self, why: str) -> None:

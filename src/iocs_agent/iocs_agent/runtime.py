@@ -9,6 +9,7 @@ goal_stamp) / dt)``, identical in lock-step (sim time) and free-running (wall ti
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -215,7 +216,7 @@ class AgentCore:
 
     @staticmethod
     def _check_finite(values: FloatArray, what: str) -> None:
-        if not np.all(np.isfinite(values)):
+        if not np.isfinite(values).all():  # the method: np.all's Python wrapper costs more than the check
             raise InputError(f'{what} is not finite: {values.tolist()}')
 
     def _check_range(self, points: FloatArray, what: str) -> None:
@@ -365,7 +366,8 @@ class AgentCore:
         if agent == self.agent_id:
             raise InputError(f'agent {self.agent_id} got a state published as its own')
         position_estimate = np.asarray(position_estimate, dtype=float)
-        self._check_finite(np.append(position_estimate, psi), f'state of agent {agent}')
+        if not (np.isfinite(position_estimate).all() and math.isfinite(psi)):
+            raise InputError(f'state of agent {agent} is not finite: {[*position_estimate.tolist(), float(psi)]}')
         self._check_position(position_estimate, f'position estimate of agent {agent}')
         self._check_tick(tick, stamp_ns, now_ns, f'state of agent {agent}')
         self._latest_state[agent] = (tick, position_estimate, float(psi), -1 if now_ns is None else now_ns)

@@ -153,6 +153,13 @@ class StopSignals:
             signal.signal(sig, handler)
 
 
+def clock_ns(node: Node) -> Callable[[], int]:
+    """The node clock's now [ns] as a function, for callbacks that run for every message:
+    ``Clock.now()`` builds an rclpy ``Time`` each call (10 us, against 2 us for the clock's handle)."""
+    handle = node.get_clock().handle
+    return lambda: handle.get_now().nanoseconds
+
+
 def _doc_of(factory: Callable[..., Any]) -> str:
     return (sys.modules.get(getattr(factory, '__module__', '')) or sys.modules['__main__']).__doc__ or ''
 

@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from iocs_agent import names, qos
-from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, clock_ns, run_node
 from iocs_bringup.bag import BagError, BagWriter, make_qos
 
 NODE_NAME = names.RECORDER_NODE
@@ -66,6 +66,7 @@ class RecorderNode(Node):
         for msgtype in set(self.wanted.values()):
             message_class(msgtype)  # fail now on a type that does not import
         self._topic_subs: dict[str, Any] = {}
+        self._now_ns = clock_ns(self)
         self._poll = self.create_timer(0.05, self._subscribe_new)
         self.create_timer(self.bag.flush_period, self.bag.flush)
         self.get_logger().info(f'recording {len(self.wanted)} topics to {path}')
@@ -94,7 +95,7 @@ class RecorderNode(Node):
             self._poll.cancel()
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        self.bag.write(topic, self.get_clock().now().nanoseconds, data)
+        self.bag.write(topic, self._now_ns(), data)
 
     def shutdown(self) -> None:
         """Close the bag (summary and metadata.yaml); called on SIGINT/SIGTERM."""

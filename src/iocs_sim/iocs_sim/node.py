@@ -42,7 +42,7 @@ from iocs_agent.graph import PublisherWatch
 from iocs_agent.nearby import NearbyPublishers
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import ScenarioError, load_scenario
-from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, run_node
+from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, clock_ns, run_node
 from iocs_msgs.msg import FormationGoal
 from iocs_sim.world import World
 
@@ -72,6 +72,7 @@ class SimNode(Node):
         sc = self.scenario
         seed = int(self.get_parameter('seed').value)
         self.n = sc.num_agents
+        self._now_ns = clock_ns(self)
         self.mode = sc.run.mode
         self.dt = sc.control.dt
         self.dt_ns = int(round(self.dt * 1e9))
@@ -177,7 +178,7 @@ class SimNode(Node):
             command = np.zeros(2)
         if self.mode == 'free':
             self.commands[agent] = command
-            self.command_time_ns[agent] = self.get_clock().now().nanoseconds
+            self.command_time_ns[agent] = self._now_ns()
             return
         if self.received[agent]:
             self.get_logger().error(f'agent {agent}: a second command for tick {self.tick}; keeping the first',
