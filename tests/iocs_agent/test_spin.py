@@ -64,3 +64,37 @@ def test_every_executor_serves_a_service_and_its_client(context, kind):
         executor.shutdown()
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize('kind', ['events', 'single'])
+def test_a_node_that_is_done_ends_its_process(kind):
+    """run_nodes ends once a node's done() holds (the replay's way out), after its callbacks ran."""
+    import subprocess
+    import sys
+
+    script = f'''
+import itertools
+from rclpy.node import Node
+from iocs_agent.spin import run_nodes
+
+class Counting(Node):
+    def __init__(self):
+        super().__init__('spin_done_test')
+        self.ticks = itertools.count()
+        self.count = 0
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
+        self.count = next(self.ticks) + 1
+
+    def done(self):
+        return self.count >= 5
+
+    def shutdown(self):
+        print('count', self.count, flush=True)
+
+raise SystemExit(run_nodes([Counting], 'spin-done-test', [], executor={kind!r}))
+'''
+    out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout.split()[-1]) >= 5

@@ -170,7 +170,8 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
     otherwise); a ``ValueError`` while creating it (bad config) is printed as ``prog: message`` and
     gives exit code 2.
 
-    The node may define ``shutdown()``, called before it is destroyed (e.g. to stop a robot).
+    The node may define ``shutdown()``, called before it is destroyed (e.g. to stop a robot), and
+    ``done() -> bool``: the process ends (exit code 0) once it holds, checked every :data:`SPIN_PERIOD`.
     ``-h``/``--help`` (before any ``--ros-args``) prints the node module's docstring, which lists the
     parameters.
     """
@@ -206,7 +207,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], prog: str, args: list[str
             loop = make_executor(kind)
             for node in nodes:
                 loop.add_node(node)
-            spin(loop, stop=stop)
+            done = [node.done for node in nodes if callable(getattr(node, 'done', None))]
+            spin(loop, stop=lambda: stop() or any(d() for d in done))
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except (RCLError, RuntimeError):

@@ -171,6 +171,10 @@ class ReplayNode(Node):
                 self.finished.set()
                 return
 
+    def done(self) -> bool:
+        """Whether the replay has ended (played once without ``loop``, or failed): the process then exits."""
+        return self.finished.is_set()
+
     def shutdown(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
@@ -181,14 +185,8 @@ def main(args: list[str] | None = None) -> int:
     made: list[ReplayNode] = []
 
     def factory() -> ReplayNode:
-        node = ReplayNode()
-        made.append(node)
-
-        def stop_when_done() -> None:
-            if node.finished.is_set():
-                raise KeyboardInterrupt
-        node.create_timer(0.1, stop_when_done)
-        return node
+        made.append(ReplayNode())
+        return made[-1]
     code = run_node(factory, 'iocs-replay', args)
     if made and made[0].error:
         print(f'iocs-replay: {made[0].error}', file=sys.stderr)
