@@ -40,14 +40,25 @@ def test_bad_poses_are_refused_from_bytes(change, match):
 
 
 def test_a_payload_the_codec_does_not_read_is_deserialised_by_rclpy_or_refused():
-    data = bytearray(serialize_message(cv.pose_to_msg(np.array([1.0, 2.0, 0.3]), 5)))
-    data[1] = 0x07  # another encapsulation id: the codec declines, rclpy's deserialisation decides
-    with pytest.raises(ValueError, match='PoseStamped'):
-        cv.pose_fields(bytes(data[:10]))
-    with pytest.raises(ValueError):
-        cv.state_fields(bytes(data[:10]))
-    with pytest.raises(ValueError):
-        cv.command_fields(b'\x00\x07\x00\x00' + bytes(3))
+    """Encapsulation 0x0003 (parameter-list CDR): the codec declines, rclpy's deserialisation reads it."""
+    def foreign(data: bytes) -> bytes:
+        out = bytearray(data)
+        out[1] = 0x03
+        return bytes(out)
+
+    pose = cv.pose_to_msg(np.array([1.0, 2.0, 0.3]), 5)
+    assert cv.pose_fields(foreign(serialize_message(pose))) == cv.pose_fields(pose)
+    out = StateOut(tick=4, stamp_ns=9, position_estimate=np.array([0.1, 0.2]), psi=-0.7,
+                   intermediate_point=np.zeros(2), held_target=np.zeros(2))
+    assert cv.state_fields(foreign(cv.state_to_bytes(2, out))) == cv.state_fields(cv.state_to_msg(2, out))
+    command = CommandOut(tick=4, stamp_ns=0, linear=0.05, angular=-1.5)
+    assert cv.command_fields(foreign(cv.command_to_bytes(command))) == (0.05, -1.5)
+    points = cv.points_to_msg(np.array([[0.1, 0.2, 0.3]]), 5, 'f')
+    assert cv.points_fields(foreign(serialize_message(points))) == cv.points_fields(points)
+    garbage = b'\x00\x07\x00\x00' + bytes(range(80))  # long enough, but its string length is absurd
+    for fields in (cv.pose_fields, cv.state_fields, cv.points_fields):
+        with pytest.raises(ValueError, match='not a'):
+            fields(garbage)
 
 
 def test_state_and_command_bytes_match_the_messages():

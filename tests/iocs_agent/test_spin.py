@@ -98,3 +98,48 @@ raise SystemExit(run_nodes([Counting], 'spin-done-test', [], executor={kind!r}))
     out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert int(out.stdout.split()[-1]) >= 5
+
+
+def test_a_flooded_events_executor_still_ends_on_sigterm():
+    """Messages that arrive faster than they are handled must not keep the loop from seeing a signal
+    (the events executor's spin_until_future_complete honours its timeout only when its queue is empty:
+    a flooded node then never ended)."""
+    import subprocess
+    import sys
+
+    script = '''
+import os, signal, threading, time
+from rclpy.node import Node
+from std_msgs.msg import Int32
+from iocs_agent.spin import run_nodes
+
+class Flooded(Node):
+    def __init__(self):
+        super().__init__('spin_flood_test')
+        self.pub = self.create_publisher(Int32, 'spin_flood_test', 1000)
+        self.create_subscription(Int32, 'spin_flood_test', self.on_message, 1000)
+        self.handled = 0
+        threading.Thread(target=self.flood, daemon=True).start()
+
+    def flood(self):
+        while True:  # for ever: only the end of the process stops it
+            try:
+                self.pub.publish(Int32(data=1))
+            except Exception:
+                return
+            time.sleep(0.0005)
+
+    def on_message(self, _msg):
+        self.handled += 1
+        if self.handled == 20:
+            os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.002)  # slower than the flood
+
+    def shutdown(self):
+        print('handled', self.handled, flush=True)
+
+raise SystemExit(run_nodes([Flooded], 'spin-flood-test', [], executor='events'))
+'''
+    out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout.split()[-1]) >= 20

@@ -24,6 +24,7 @@ from iocs_agent.wire import (
     PoseFields,
     StateFields,
     UnsupportedEncodingError,
+    WireError,
     decode_agent_state,
     decode_pose_array,
     decode_pose_stamped,
@@ -89,7 +90,8 @@ def pose_fields(msg: PoseStamped | bytes) -> PoseFields:
     """The fields of a PoseStamped, given as the message or as its CDR bytes (raw subscription).
 
     Raises:
-        ValueError: bytes that are not a PoseStamped.
+        ValueError: bytes that are not a PoseStamped. Bytes are checked more strictly than a message
+            (:func:`iocs_agent.wire.decode_pose_stamped`: no NUL in the frame id, nanoseconds < 1e9).
     """
     if isinstance(msg, bytes | bytearray | memoryview):
         try:
@@ -152,13 +154,16 @@ def points_fields(msg: PoseArray | bytes) -> PoseArrayFields:
     """The fields of a PoseArray of sensed things, given as the message or as its CDR bytes.
 
     Raises:
-        ValueError: bytes that are not a PoseArray, or more than :data:`MAX_SENSED` entries.
+        ValueError: bytes that are not a PoseArray, or more than :data:`MAX_SENSED` entries (checked
+            before the frame).
     """
     if isinstance(msg, bytes | bytearray | memoryview):
         try:
             return decode_pose_array(msg, MAX_SENSED)
         except UnsupportedEncodingError:
             msg = _deserialize(msg, PoseArray)
+        except WireError as exc:
+            raise ValueError(f'sensed points: {exc}') from None
     if len(msg.poses) > MAX_SENSED:
         raise ValueError(f'{len(msg.poses)} sensed points, at most {MAX_SENSED}')
     rows = tuple((p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,

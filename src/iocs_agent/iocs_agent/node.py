@@ -278,12 +278,16 @@ class AgentNode(Node):
             return
         try:
             msg = state_fields(data)
+        except ValueError as exc:
+            self.get_logger().error(f'dropped a state: {exc}', throttle_duration_sec=5.0)
+            return
+        try:
             if msg.frame_id != names.WORLD_FRAME or msg.agent_id != agent:
                 raise InputError(f'state of agent {msg.agent_id} in frame {msg.frame_id[:40]!r} on the topic '
                                  f'of agent {agent}')
             self.core.on_state(agent, msg.tick, msg.position_estimate, msg.psi,
                                now_ns=self._now_ns(), stamp_ns=msg.stamp_ns)
-        except (InputError, ValueError) as exc:
+        except InputError as exc:
             self.get_logger().error(f'dropped a state: {exc}', throttle_duration_sec=5.0)
             return
         if self.mode == 'lockstep':

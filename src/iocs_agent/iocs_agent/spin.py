@@ -20,11 +20,11 @@ runs at 190-220 instead of 118 ticks/s (bench/scale.py, one invocation). Nodes w
 their own (bridge, vision, camera, live view, replay, emulated robots) keep
 :data:`DEFAULT_EXECUTOR`. The events executor's faults seen here before (it ignored SIGINT and
 SIGTERM, and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
-timeout, and go away when it is spun for a bounded time in a loop (:func:`spin`).
+timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
 
-Signals: SIGINT and SIGTERM set a flag that ends the loop at most :data:`SPIN_PERIOD` later. rclpy's
-own handlers raise KeyboardInterrupt inside whichever callback runs, which the events executor logs
-as a FATAL error with a traceback before it ends the process.
+Signals: SIGINT and SIGTERM set a flag that ends the loop between two callbacks (at most
+:data:`SPIN_PERIOD` later). rclpy's own handlers raise KeyboardInterrupt inside whichever callback
+runs, which the events executor logs as a FATAL error with a traceback before it ends the process.
 """
 
 from __future__ import annotations
@@ -39,11 +39,9 @@ import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
-from rclpy.task import Future
 
 # Keyword defaults of the nodes that work every tick. Parameters are read once at start-up, and the
 # six parameter services per node sit in every wait of the executor: without them lock-step runs
@@ -58,8 +56,8 @@ EXECUTORS = ('events', 'single', 'multi', 'waitset')
 DEFAULT_EXECUTOR = 'single'
 # The choice of nodes that call rclpy from the executor's thread only (see the module docstring).
 LEAN_EXECUTOR = 'events'
-# s an executor runs between two checks of the stop condition (a signal is seen at most this late): the
-# events executor's spin() without a timeout busy-loops and never returns to Python.
+# s per spin_once of the events executor: its spin() without a timeout busy-loops and never returns
+# to Python, so signals were never handled; a timeout bounds how late a signal is seen.
 SPIN_PERIOD = 0.2
 
 
@@ -92,21 +90,16 @@ def make_executor(kind: str | None = None, context: Context | None = None) -> An
 
 
 def spin(executor: Any, context: Context | None = None, stop: Callable[[], bool] = lambda: False) -> None:
-    """Spin until ``stop()`` holds or the context is shut down (checked every :data:`SPIN_PERIOD`).
+    """Spin until ``stop()`` holds or the context is shut down.
 
-    Never the events executor's ``spin()``, which busy-loops and does not see signals (see the module
-    docstring). It runs its event loop for a period instead (waiting on a future that never completes):
-    ``spin_once`` returns to Python after every callback, which cost about 5 us per message (18 % of
-    the smallest message's round trip, measured in one process).
+    Always ``spin_once`` with a timeout: the events executor's ``spin()`` busy-loops and does not
+    see signals (see the module docstring). Its ``spin_until_future_complete`` with a timeout saves
+    about 5 us per message but honours the timeout only when its queue is empty: under a steady
+    flood of messages a SIGTERM was acted on after 17 s instead of 0.3 s.
     """
     context = context or executor.context
-    events = isinstance(executor, rclpy_implementation.EventsExecutor)
-    never = Future()
     while context.ok() and not stop():
-        if events:
-            executor.spin_until_future_complete(never, timeout_sec=SPIN_PERIOD)
-        else:
-            executor.spin_once(timeout_sec=SPIN_PERIOD)
+        executor.spin_once(timeout_sec=SPIN_PERIOD)
 
 
 class StopSignals:
@@ -171,7 +164,7 @@ def run_node(factory: Callable[[], Node], prog: str, args: list[str] | None = No
     gives exit code 2.
 
     The node may define ``shutdown()``, called before it is destroyed (e.g. to stop a robot), and
-    ``done() -> bool``: the process ends (exit code 0) once it holds, checked every :data:`SPIN_PERIOD`.
+    ``done() -> bool``: the process ends (exit code 0) once it holds (checked as the signals are).
     ``-h``/``--help`` (before any ``--ros-args``) prints the node module's docstring, which lists the
     parameters.
     """

@@ -70,7 +70,8 @@ def _header(stamp_ns: int, frame_id: str) -> bytes:
 
 
 def _read_header(data: bytes, what: str) -> tuple[str, int, str, int]:
-    """Byte order, stamp [ns], frame id, and the offset after the header (from the payload's start)."""
+    """Byte order, stamp [ns], frame id, and the offset after the ``std_msgs/Header``, counted from the
+    end of the 4-byte encapsulation header (CDR aligns from there; add 4 to index ``data``)."""
     if len(data) < 16:
         raise WireError(f'{what}: {len(data)} bytes, too short for a message')
     order = _ORDER.get(bytes(data[:2]))
@@ -105,7 +106,8 @@ def decode_pose_stamped(data: bytes) -> PoseFields:
 
     Raises:
         UnsupportedEncodingError: not plain CDR (use rclpy's deserialisation).
-        WireError: too short, or a frame id that does not fit.
+        WireError: too short; a frame id that does not fit, is not UTF-8 or holds a NUL; stamp
+            nanoseconds >= 1e9. (rclpy would accept the last two: the bytes path is stricter.)
     """
     order, stamp_ns, frame_id, offset = _read_header(data, 'PoseStamped')
     offset += _pad(offset, 8)

@@ -166,7 +166,8 @@ class SimNode(Node):
         try:
             command = np.array(command_fields(data))
         except ValueError as exc:
-            self.get_logger().error(f'agent {agent}: ignoring a command: {exc}', throttle_duration_sec=5.0)
+            self.get_logger().error(f'agent {agent}: a command that is not a Twist, applied as a stop: {exc}',
+                                    throttle_duration_sec=5.0)
             command = np.zeros(2)
         if not np.all(np.isfinite(command)):
             self.get_logger().error(f'agent {agent}: ignoring a non-finite command {command.tolist()}',
