@@ -42,6 +42,9 @@ from iocs_vision.markers import ARUCO_DICTIONARY, ORB_BORDER, orb_template
 
 Frame = NDArray[np.uint8]
 
+# A start of the search without keypoints: (coarse correlation, agent, quarter turn, (heading [rad], x, y [px]))
+Start = tuple[float, int, int, tuple[float, float, float]]
+
 CANONICAL = 40  # px: ORB, the templates and the alignment work on windows where a marker is this big
 
 
@@ -275,19 +278,23 @@ class OrbDetector:
         self._blurred: dict[tuple[int, int], tuple[NDArray[np.float32], NDArray[np.float64]]] = {}
         self._blurred_banks: dict[int, NDArray[np.float64]] = {}
         self._own_blurred: dict[int, NDArray[np.float64]] = {}
-        # A rotation-invariant marker: every template at every heading, averaged inside the inscribed
-        # circle (outside it: that mean, so it adds nothing to the correlation). It finds a
-        # marker's centre where ORB finds no keypoints (small markers under blur).
-        mean_template = np.zeros((side, side), dtype=np.float64)
+        # Rotation-invariant markers: each template at every heading, averaged inside the inscribed
+        # circle (outside it: that mean, so it adds nothing to the correlation). They find a marker's
+        # centre where ORB finds no keypoints (small markers under blur). One per agent: the mean of
+        # all agents correlates poorly with a marker whose middle cells are mostly black (agents 1
+        # and 2: its peak fell on the window's edge for 55 of the 77 misses of 20 px under blur).
+        yy, xx = np.mgrid[0:side, 0:side] - self.centre
+        disc = xx * xx + yy * yy <= (0.5 * side - 1) ** 2
+        rotation_free = []
         for template in templates:
+            mean_template = np.zeros((side, side), dtype=np.float64)
             for angle in range(0, 360, 5):
                 turn = cv2.getRotationMatrix2D((self.centre, self.centre), angle, 1.0)
                 mean_template += cv2.warpAffine(template, turn, (side, side), flags=cv2.INTER_LINEAR,
                                                 borderMode=cv2.BORDER_REPLICATE)
-        yy, xx = np.mgrid[0:side, 0:side] - self.centre
-        disc = xx * xx + yy * yy <= (0.5 * side - 1) ** 2
-        mean_template[~disc] = mean_template[disc].mean()
-        self.rotation_free = mean_template.astype(np.float32)
+            mean_template[~disc] = mean_template[disc].mean()
+            rotation_free.append(mean_template.astype(np.float32))
+        self.rotation_free = rotation_free
         self.search_angles = np.radians(np.arange(0.0, 90.0, 6.0))
 
     def _aligner(self, template: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
@@ -407,45 +414,71 @@ class OrbDetector:
         side = self.side
         if image.shape[0] < side + 2 or image.shape[1] < side + 2:
             return False
-        response = cv2.matchTemplate(image, self.rotation_free, cv2.TM_CCOEFF_NORMED)
-        _, peak, _, (px, py) = cv2.minMaxLoc(response)
-        if peak < 0.1:  # no marker-like centre at all (the bank and the alignment check the rest)
-            return False
-        cx, cy = float(px) + self.centre, float(py) + self.centre
-        if 0 < px < response.shape[1] - 1 and 0 < py < response.shape[0] - 1:  # sub-pixel: parabola through 3
-            left, mid, right = response[py, px - 1:px + 2]
-            cx += 0.5 * (left - right) / max(left - 2 * mid + right, -1e9) if left - 2 * mid + right < 0 else 0.0
-            up, down = response[py - 1, px], response[py + 1, px]
-            cy += 0.5 * (up - down) / (up - 2 * mid + down) if up - 2 * mid + down < 0 else 0.0
-        rows = slice(4 * only, 4 * only + 4) if only is not None else slice(None)
-        coarse_bank = self._blurred_bank(COARSE)[rows]
         step = 0.08 * side  # the centre is known to a few px: search a 3 x 3 grid around it
-        starts = [(angle, cx + dx * step, cy + dy * step) for dx in (0, -1, 1) for dy in (0, -1, 1)
-                  for angle in self.search_angles]
-        # All the patches in one remap: the identity pixels of each start, rotated and shifted.
-        angles = np.array([a for a, _, _ in starts])
-        cos, sin = np.cos(angles)[:, None], np.sin(angles)[:, None]
-        px, py = self._identity_xy
-        map_x = (cos * px + sin * py + np.array([x for _, x, _ in starts])[:, None]).astype(np.float32)
-        map_y = (-sin * px + cos * py + np.array([y for _, _, y in starts])[:, None]).astype(np.float32)
-        samples = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-        samples -= samples.mean(axis=1, keepdims=True)
-        norms = np.linalg.norm(samples, axis=1, keepdims=True)
-        table = np.where(norms > 1e-6, (samples / np.maximum(norms, 1e-6)) @ coarse_bank.T, -1.0)
+        grid = [(dx * step, dy * step, angle) for dx in (0, -1, 1) for dy in (0, -1, 1) for angle in self.search_angles]
+        dx, dy, angles = (np.array(column)[:, None] for column in zip(*grid, strict=True))
+        coarse_bank = self._blurred_bank(COARSE)
+        candidates: list[Start] = []
+        # Centres: the window's own (a candidate window is a blob's box grown evenly, a tracking window
+        # is centred on the prediction: median 0.6 px off at 20 px under blur) and where the agent's
+        # rotation-invariant template peaks (better where the blob is cut or grown by the floor).
+        middle = ((image.shape[1] - 1) / 2, (image.shape[0] - 1) / 2)
+        for agent in range(self.num_agents) if only is None else (only,):
+            centres = [middle]
+            peak = self._rotation_free_centre(image, agent)
+            if peak is not None and math.hypot(peak[0] - middle[0], peak[1] - middle[1]) > step:
+                centres.append(peak)
+            for cx, cy in centres:
+                candidates.extend(self._coarse_candidates(image, agent, cx, cy, dx, dy, angles, coarse_bank))
+        candidates.sort(key=lambda c: -c[0])
         # The best few (agent, quarter turn) at their best heading, each aligned and identified:
         # under blur the first one is often a look-alike.
-        best_start = np.argmax(table, axis=0)
-        best_score = table[best_start, np.arange(table.shape[1])]
-        for entry in np.argsort(-best_score)[:3]:
-            if best_score[entry] < 0.5 * self.min_correlation:
+        for score, agent, turn, pose in candidates[:3]:
+            if score < 0.5 * self.min_correlation:
                 break
-            agent, turn = divmod(int(entry) + (rows.start or 0), 4)
-            start = _rotation_warp(*starts[best_start[entry]])
+            start = _rotation_warp(*pose)
             warp = np.hstack([start[:, :2] @ _QUARTER_TURNS[turn], start[:, 2:]])
             coarse = self._align(image, agent, warp, COARSE)
             if self._verify(image, agent, warp if coarse is None else coarse[0], to_frame, accepted):
                 return True
         return False
+
+    def _coarse_candidates(self, image: NDArray[np.float32], agent: int, cx: float, cy: float,
+                           dx: NDArray[np.float64], dy: NDArray[np.float64], angles: NDArray[np.float64],
+                           coarse_bank: NDArray[np.float64]) -> list[Start]:
+        """(score, agent, turn, (heading, x, y)) of ``agent``'s best start at each quarter turn: the
+        identity pixels at every shift (dx, dy) of (cx, cy) and heading in ``angles`` [canonical px,
+        rad], correlated with the coarse bank."""
+        px, py = self._identity_xy
+        cos, sin = np.cos(angles), np.sin(angles)
+        # All the patches in one remap: the identity pixels of each start, rotated and shifted.
+        map_x = (cos * px + sin * py + cx + dx).astype(np.float32)
+        map_y = (-sin * px + cos * py + cy + dy).astype(np.float32)
+        samples = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        samples -= samples.mean(axis=1, keepdims=True)
+        norms = np.linalg.norm(samples, axis=1, keepdims=True)
+        table = np.where(norms > 1e-6, (samples / np.maximum(norms, 1e-6)) @ coarse_bank[4 * agent:4 * agent + 4].T,
+                         -1.0)
+        best_start = np.argmax(table, axis=0)
+        return [(float(table[k, turn]), agent, turn, (float(angles[k, 0]), cx + float(dx[k, 0]), cy + float(dy[k, 0])))
+                for turn, k in enumerate(best_start.tolist())]
+
+    def _rotation_free_centre(self, image: NDArray[np.float32], agent: int) -> tuple[float, float] | None:
+        """Where ``agent``'s rotation-invariant template correlates best with ``image`` [canonical px,
+        sub-pixel], or None if nothing there looks like a marker's centre."""
+        response = cv2.matchTemplate(image, self.rotation_free[agent], cv2.TM_CCOEFF_NORMED)
+        _, peak, _, (px, py) = cv2.minMaxLoc(response)
+        if peak < 0.1:  # no marker-like centre at all (the bank and the alignment check the rest)
+            return None
+        cx, cy = float(px) + self.centre, float(py) + self.centre
+        if 0 < px < response.shape[1] - 1 and 0 < py < response.shape[0] - 1:  # sub-pixel: parabola through 3
+            left, mid, right = (float(r) for r in response[py, px - 1:px + 2])
+            if left - 2 * mid + right < 0:
+                cx += 0.5 * (left - right) / (left - 2 * mid + right)
+            up, down = float(response[py - 1, px]), float(response[py + 1, px])
+            if up - 2 * mid + down < 0:
+                cy += 0.5 * (up - down) / (up - 2 * mid + down)
+        return cx, cy
 
     def _patch_map(self, warp: NDArray[np.float64]) -> NDArray[np.float64]:
         """warpAffine's map (template pixel -> image) of a warp from centred template coordinates."""
