@@ -151,11 +151,20 @@ def _turned_blur(blur: int, turn: int) -> int:
 @functools.lru_cache(maxsize=64)
 def _blur_kernel(blur: int) -> NDArray[np.float32]:
     along_sigma, across_sigma, theta = BLURS[blur]
-    half = int(math.ceil(3 * along_sigma))
+    if blur < _STREAKS:
+        half = int(math.ceil(3 * along_sigma))
+        y, x = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float64)
+        kernel = np.exp(-0.5 * (x * x + y * y) / along_sigma ** 2)
+        return (kernel / kernel.sum()).astype(np.float32)
+    # A streak: a camera moving at constant speed during the exposure images a point as a line of
+    # even brightness (a box along theta of the same deviation), softened by across_sigma.
+    length = along_sigma * math.sqrt(12.0)
+    half = int(math.ceil(length / 2 + 3 * across_sigma)) + 1
     y, x = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float64)
-    along = x * math.cos(theta) + y * math.sin(theta)
-    across = -x * math.sin(theta) + y * math.cos(theta)
-    kernel = np.exp(-0.5 * (along / along_sigma) ** 2 - 0.5 * (across / across_sigma) ** 2)
+    kernel = np.zeros_like(x)
+    for t in np.linspace(-length / 2, length / 2, int(8 * length) + 1):
+        px, py = x - t * math.cos(theta), y - t * math.sin(theta)
+        kernel += np.exp(-0.5 * (px * px + py * py) / across_sigma ** 2)
     return (kernel / kernel.sum()).astype(np.float32)
 
 
@@ -199,6 +208,7 @@ class OrbDetector:
     _SCALES = (0.8, 1.25)  # plausible marker size / expected size
     _BLUR = 0.8  # px (canonical): least Gaussian blur of the alignment templates
     _CAMERA_BLUR = 0.5  # px (frame): a camera's own softness, which upsampled small markers show enlarged
+    _REFINE_LEAD = 0.02  # a blur model refines a sharp match's pose if it correlates this much better
     _RIVAL_GAP = 0.35  # bank entries this close to a hypothesis's correlation are aligned as rivals
 
     def __init__(self, num_agents: int, marker_px: float, roi: float = 3.0, min_inliers: int = 5,
@@ -235,6 +245,7 @@ class OrbDetector:
         points, descriptors, owners = [], [], []
         templates = []
         blur = math.hypot(self._BLUR, self._CAMERA_BLUR * self.scale)
+        self._template_sigma = blur
         for agent in range(num_agents):
             template = orb_template(agent, side)
             padded = cv2.copyMakeBorder(template, self._PAD, self._PAD, self._PAD, self._PAD, cv2.BORDER_CONSTANT,
@@ -277,6 +288,8 @@ class OrbDetector:
         self.bank = np.array(bank)
         self._blurred: dict[tuple[int, int], tuple[NDArray[np.float32], NDArray[np.float64]]] = {}
         self._blurred_banks: dict[int, NDArray[np.float64]] = {}
+        self._blurred_raw: dict[int, NDArray[np.float64]] = {}
+        self._bleeds: dict[int, NDArray[np.float32]] = {}
         self._own_blurred: dict[int, NDArray[np.float64]] = {}
         # Rotation-invariant markers: each template at every heading, averaged inside the inscribed
         # circle (outside it: that mean, so it adds nothing to the correlation). They find a marker's
@@ -512,11 +525,12 @@ class OrbDetector:
         the best aligned entry is the answer, the next one its runner-up. A hypothesis that does
         not reach ``min_correlation`` is tried once more against templates smeared by the motion
         blur that fits it best (:data:`BLURS`), every template and rival alike; that match counts
-        only from ``min_blurred_correlation``.
+        only from ``min_blurred_correlation``. A sharp match that a blur model fits clearly better
+        keeps its identity (decided sharp) and takes its pose from that model (:meth:`_refined`).
         """
         sharp = self._identify(image, agent, warp, 0)
         if sharp is not None and sharp[2] >= self.min_correlation:
-            return sharp
+            return self._refined(image, sharp)
         start = warp if sharp is None or sharp[0] != agent else sharp[1]
         blur = self._fitting_blur(image, agent, start)
         if blur == 0:
@@ -532,11 +546,11 @@ class OrbDetector:
         aligned = self._align(image, agent, warp, blur)
         if aligned is None:
             return None
-        warp, patch = aligned
+        warp, patch, floor = aligned
         vector = _normalised(patch, self.identity_mask)
         if vector is None:
             return None
-        bank = self.bank if blur == 0 else self._blurred_bank(blur)
+        bank = self._floor_bank(blur, floor)
         scores = bank @ vector
         own = 4 * agent
         results = {own: (agent, warp, float(scores[own]))}
@@ -553,7 +567,7 @@ class OrbDetector:
                 results[entry] = (rival, start, float(scores[entry]))
                 continue
             rival_vector = _normalised(rival_aligned[1], self.identity_mask)
-            rival_bank = self.bank if rival_blur == 0 else self._blurred_bank(rival_blur)
+            rival_bank = self._floor_bank(rival_blur, rival_aligned[2])
             score = float(rival_bank[4 * rival] @ rival_vector) if rival_vector is not None else -1.0
             results[entry] = (rival, rival_aligned[0], score)
         ranked = sorted(results.values(), key=lambda r: -r[2])
@@ -564,9 +578,37 @@ class OrbDetector:
         runner_up = max(others + unaligned) if others or unaligned else -1.0
         return winner[0], winner[1], winner[2], runner_up
 
-    def _fitting_blur(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64]) -> int:
+    def _refined(self, image: NDArray[np.float32], identified: tuple[int, NDArray[np.float64], float, float]
+                 ) -> tuple[int, NDArray[np.float64], float, float]:
+        """A sharp identification with its pose from the blur model that fits it clearly better, if any.
+
+        A 20 px marker under a 6 px streak still matches its sharp template (0.7-0.9) but that
+        template leaves out the streak and the floor's light it carries in: its centre was 0.16 px
+        off (median) and 0.06-0.14 px biased along the marker's x; through the fitted blur 0.02 px.
+        The identity and its scores stay those of the sharp check.
+        """
+        agent, warp, score, runner_up = identified
+        blur = self._fitting_blur(image, agent, warp, lead=self._REFINE_LEAD)
+        if blur == 0:
+            return identified
+        aligned = self._align(image, agent, warp, blur)
+        if aligned is None:
+            return identified
+        refined, patch, floor = aligned
+        vector = _normalised(patch, self.identity_mask)
+        if vector is None or float(self._floor_bank(blur, floor)[4 * agent] @ vector) <= score:
+            return identified
+        moved = math.hypot(refined[0, 2] - warp[0, 2], refined[1, 2] - warp[1, 2])
+        turned = abs(math.remainder(math.atan2(refined[1, 0], refined[0, 0]) - math.atan2(warp[1, 0], warp[0, 0]),
+                                    2 * math.pi))
+        if moved > 0.1 * self.side or turned > 0.1:  # another optimum, not a refinement
+            return identified
+        return agent, refined, score, runner_up
+
+    def _fitting_blur(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64], lead: float = 0.0
+                      ) -> int:
         """The blur model (index in BLURS, 0 = none) under which ``agent``'s template
-        at ``warp`` correlates best with the image."""
+        at ``warp`` correlates best with the image; 0 unless it beats the sharp template by ``lead``."""
         c = self.centre
         m = warp.copy()
         m[:, 2] -= c * (warp[:, 0] + warp[:, 1])
@@ -578,7 +620,9 @@ class OrbDetector:
         if agent not in self._own_blurred:
             rows = [self.bank[4 * agent]] + [self._blurred_bank(b)[4 * agent] for b in range(1, len(BLURS))]
             self._own_blurred[agent] = np.array(rows)
-        return int(np.argmax(self._own_blurred[agent] @ vector))
+        scores = self._own_blurred[agent] @ vector
+        best = int(np.argmax(scores))
+        return best if scores[best] >= scores[0] + lead else 0
 
     def prepare(self) -> None:
         """Build every blurred template and bank now (else the first blurry frame pays for them: about a
@@ -589,37 +633,93 @@ class OrbDetector:
                 self._blurred_model(agent, blur)
 
     def _blurred_template(self, agent: int, blur: int, turn: int = 0) -> NDArray[np.float32]:
+        """``agent``'s template turned ``turn`` quarter turns, seen through ``blur`` on a floor of ink
+        (the floor's own light is :meth:`_floor_bleed`)."""
         template = self.templates[agent] if turn == 0 else np.ascontiguousarray(np.rot90(self.templates[agent], turn))
-        return cv2.filter2D(template, -1, _blur_kernel(blur), borderType=cv2.BORDER_REPLICATE)
+        return cv2.filter2D(template, -1, _blur_kernel(blur), borderType=cv2.BORDER_CONSTANT)
 
-    def _blurred_model(self, agent: int, blur: int) -> tuple[NDArray[np.float32], tuple]:
+    def _floor_bleed(self, blur: int) -> NDArray[np.float32]:
+        """What a floor of level 1 around the marker adds inside it through ``blur`` and the
+        templates' own softness (side x side): under a 6 px streak at 20 px the floor reaches 6
+        canonical px into the marker; a template that leaves it out is pulled off centre along the
+        marker's x (whose front column differs from its back) by 0.1-0.2 px."""
+        if blur not in self._bleeds:
+            kernel = _blur_kernel(blur)
+            pad = kernel.shape[0] // 2 + int(math.ceil(3 * self._template_sigma)) + 2
+            outside = np.ones((self.side + 2 * pad, self.side + 2 * pad), dtype=np.float32)
+            outside[pad:pad + self.side, pad:pad + self.side] = 0.0
+            soft = cv2.GaussianBlur(outside, (0, 0), self._template_sigma, borderType=cv2.BORDER_REPLICATE)
+            bleed = cv2.filter2D(soft, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+            self._bleeds[blur] = np.ascontiguousarray(bleed[pad:pad + self.side, pad:pad + self.side])
+        return self._bleeds[blur]
+
+    def _blurred_model(self, agent: int, blur: int) -> tuple[NDArray[np.float32], tuple, NDArray[np.float64]]:
+        """``agent``'s template through ``blur``, its aligner, and the least-squares fit (3 x interior
+        pixels) of an aligned patch as gain, floor and offset: ``patch ~ g T + h bleed + o``."""
         key = (agent, blur)
         if key not in self._blurred:
             template = self._blurred_template(agent, blur)
-            self._blurred[key] = (template, self._aligner(template))
+            inner = slice(1, self.side - 1)
+            basis = np.column_stack([template[inner, inner].ravel(), self._floor_bleed(blur)[inner, inner].ravel(),
+                                     np.ones((self.side - 2) ** 2)]).astype(np.float64)
+            self._blurred[key] = (template, self._aligner(template), np.linalg.pinv(basis))
         return self._blurred[key]
 
     def _blurred_bank(self, blur: int) -> NDArray[np.float64]:
-        """The identity bank seen through motion blur ``blur`` (in the patch's coordinates)."""
-        if blur not in self._blurred_banks:
-            rows = []
-            for agent in range(self.num_agents):
-                for turn in range(4):
-                    vector = _normalised(self._blurred_template(agent, blur, turn), self.identity_mask)
-                    rows.append(vector if vector is not None else np.zeros(int(self.identity_mask.sum())))
-            self._blurred_banks[blur] = np.array(rows)
-        return self._blurred_banks[blur]
+        """The identity bank seen through motion blur ``blur`` (in the patch's coordinates), floor of ink."""
+        return self._floor_bank(blur, 0.0)
+
+    def _floor_bank(self, blur: int, floor: float) -> NDArray[np.float64]:
+        """The identity bank through ``blur`` on a floor of ``floor`` (template grey levels: ink 0,
+        paper 255); the sharp bank for blur 0."""
+        if blur == 0:
+            return self.bank
+        if blur not in self._blurred_raw:
+            rows = [self._blurred_template(agent, blur, turn)[self.identity_mask].astype(np.float64)
+                    for agent in range(self.num_agents) for turn in range(4)]
+            self._blurred_raw[blur] = np.array(rows)
+        if floor == 0.0 and blur in self._blurred_banks:
+            return self._blurred_banks[blur]
+        raw = self._blurred_raw[blur] + floor * self._floor_bleed(blur)[self.identity_mask].astype(np.float64)
+        raw -= raw.mean(axis=1, keepdims=True)
+        norms = np.linalg.norm(raw, axis=1, keepdims=True)
+        bank = np.where(norms > 1e-6, raw / np.maximum(norms, 1e-6), 0.0)
+        if floor == 0.0:
+            self._blurred_banks[blur] = bank
+        return bank
 
     def _align(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64], blur: int = 0,
-               iterations: int = 10) -> tuple[NDArray[np.float64], NDArray[np.float32]] | None:
+               iterations: int = 10) -> tuple[NDArray[np.float64], NDArray[np.float32], float] | None:
         """Inverse-compositional Gauss-Newton alignment of ``agent``'s template (a similarity from
         centred template coordinates to ``image``, as the paper's 4-DoF fit; an affine warp would
         take a motion blur for a stretch), intensities normalised each step.
 
-        Returns the warp and the image patch warped into the template, or None if the alignment
-        leaves the plausible scales.
+        Through a blur model the floor's light that the blur carries into the marker is fitted too
+        (after a first alignment on a floor of ink, then aligned again with it).
+
+        Returns the warp, the image patch warped into the template and the floor level [template
+        grey levels, 0 for blur 0], or None if the alignment leaves the plausible scales.
         """
-        rows, constants = self.aligners[agent] if blur == 0 else self._blurred_model(agent, blur)[1]
+        if blur == 0:
+            aligned = self._gauss_newton(image, self.aligners[agent], warp, iterations)
+            return None if aligned is None else (*aligned, 0.0)
+        template, aligner, fit = self._blurred_model(agent, blur)
+        aligned = self._gauss_newton(image, aligner, warp, iterations)
+        if aligned is None:
+            return None
+        gain, level, _offset = fit @ aligned[1][1:-1, 1:-1].ravel().astype(np.float64)
+        if gain <= 1e-6:
+            return (*aligned, 0.0)
+        floor = float(np.clip(level / gain, 0.0, 400.0))
+        floored = self._gauss_newton(image, self._aligner(template + np.float32(floor) * self._floor_bleed(blur)),
+                                     aligned[0], iterations)
+        return None if floored is None else (*floored, floor)
+
+    def _gauss_newton(self, image: NDArray[np.float32], aligner: tuple[NDArray[np.float32], NDArray[np.float64]],
+                      warp: NDArray[np.float64], iterations: int
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float32]] | None:
+        """The alignment of :meth:`_align` with one template's precomputed terms: (warp, patch) or None."""
+        rows, constants = aligner
         offsets, targets = constants[:4], constants[4:]
         count = rows.shape[1]
         side = self.side
