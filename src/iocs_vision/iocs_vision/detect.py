@@ -210,6 +210,8 @@ class OrbDetector:
     _CAMERA_BLUR = 0.5  # px (frame): a camera's own softness, which upsampled small markers show enlarged
     _REFINE_LEAD = 0.02  # a blur model refines a sharp match's pose if it correlates this much better
     _RIVAL_GAP = 0.35  # bank entries this close to a hypothesis's correlation are aligned as rivals
+    _SEARCH_STEP = 0.08  # shifts of the search without keypoints [marker sides]
+    _CENTRE_REACH = 0.3  # how far from a window's middle the search without keypoints looks [marker sides]
 
     def __init__(self, num_agents: int, marker_px: float, roi: float = 3.0, min_inliers: int = 5,
                  ratio: float = 0.8, min_correlation: float = 0.7, min_margin: float = 0.2,
@@ -278,8 +280,6 @@ class OrbDetector:
         grid = int(math.floor(ORB_BORDER * side)) + 1
         self.identity_mask = np.zeros((side, side), dtype=bool)
         self.identity_mask[grid:side - grid, grid:side - grid] = True
-        iy, ix = np.nonzero(self.identity_mask)
-        self._identity_xy = (ix - self.centre, iy - self.centre)  # centred template coordinates
         bank = []
         for template in templates:
             for turn in range(4):
@@ -308,7 +308,28 @@ class OrbDetector:
             mean_template[~disc] = mean_template[disc].mean()
             rotation_free.append(mean_template.astype(np.float32))
         self.rotation_free = rotation_free
-        self.search_angles = np.radians(np.arange(0.0, 90.0, 6.0))
+        # The search without keypoints compares with the coarse bank (blurred by 2.5 px) on every
+        # other identity pixel: a quarter of the pixels, and nothing the blur leaves is lost.
+        coarse_mask = self.identity_mask.copy()
+        coarse_mask[1::2, :] = False
+        coarse_mask[:, 1::2] = False
+        coarse_mask &= self.identity_mask
+        rows = [_normalised(self._blurred_template(agent, COARSE, turn), coarse_mask)
+                for agent in range(num_agents) for turn in range(4)]
+        self._coarse_columns = np.array([r if r is not None else np.zeros(int(coarse_mask.sum())) for r in rows],
+                                        dtype=np.float32).T.copy()
+        coarse_y, coarse_x = np.nonzero(coarse_mask)
+        # Starts of the search without keypoints: headings 6 degrees apart (a quarter turn: the bank
+        # holds the other three) at a 3 x 3 grid of shifts [canonical px] around a centre known to a
+        # few px; and where each start puts the identity pixels (remap maps, without the centre).
+        step = self._SEARCH_STEP * side
+        starts = [(dx * step, dy * step, angle) for dx in (0, -1, 1) for dy in (0, -1, 1)
+                  for angle in np.radians(np.arange(0.0, 90.0, 6.0))]
+        self._starts = tuple(np.array(column) for column in zip(*starts, strict=True))
+        dx, dy, angles = (c[:, None] for c in self._starts)
+        px, py = coarse_x - self.centre, coarse_y - self.centre
+        self._start_maps = ((np.cos(angles) * px + np.sin(angles) * py + dx).astype(np.float32),
+                            (-np.sin(angles) * px + np.cos(angles) * py + dy).astype(np.float32))
 
     def _aligner(self, template: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
         """Precomputed inverse-compositional Gauss-Newton terms of one template (interior pixels)."""
@@ -427,22 +448,24 @@ class OrbDetector:
         side = self.side
         if image.shape[0] < side + 2 or image.shape[1] < side + 2:
             return False
-        step = 0.08 * side  # the centre is known to a few px: search a 3 x 3 grid around it
-        grid = [(dx * step, dy * step, angle) for dx in (0, -1, 1) for dy in (0, -1, 1) for angle in self.search_angles]
-        dx, dy, angles = (np.array(column)[:, None] for column in zip(*grid, strict=True))
-        coarse_bank = self._blurred_bank(COARSE)
-        candidates: list[Start] = []
+        step = self._SEARCH_STEP * side
+        agents = list(range(self.num_agents)) if only is None else [only]
         # Centres: the window's own (a candidate window is a blob's box grown evenly, a tracking window
-        # is centred on the prediction: median 0.6 px off at 20 px under blur) and where the agent's
-        # rotation-invariant template peaks (better where the blob is cut or grown by the floor).
+        # is centred on the prediction: median 0.6 px off at 20 px under blur), for every agent, and
+        # where each agent's rotation-invariant template peaks (better where the blob is cut or grown
+        # by the floor), for that agent.
         middle = ((image.shape[1] - 1) / 2, (image.shape[0] - 1) / 2)
-        for agent in range(self.num_agents) if only is None else (only,):
-            centres = [middle]
+        centres: list[tuple[float, float, list[int]]] = [(*middle, list(agents))]
+        for agent in agents:
             peak = self._rotation_free_centre(image, agent)
-            if peak is not None and math.hypot(peak[0] - middle[0], peak[1] - middle[1]) > step:
-                centres.append(peak)
-            for cx, cy in centres:
-                candidates.extend(self._coarse_candidates(image, agent, cx, cy, dx, dy, angles, coarse_bank))
+            if peak is None:
+                continue
+            near = [c for c in centres if math.hypot(peak[0] - c[0], peak[1] - c[1]) <= step]
+            if not near:
+                centres.append((*peak, [agent]))
+            elif agent not in near[0][2]:
+                near[0][2].append(agent)  # peaks of several agents at one place: one set of starts
+        candidates = [start for cx, cy, group in centres for start in self._coarse_candidates(image, group, cx, cy)]
         candidates.sort(key=lambda c: -c[0])
         # The best few (agent, quarter turn) at their best heading, each aligned and identified:
         # under blur the first one is often a look-alike.
@@ -456,34 +479,43 @@ class OrbDetector:
                 return True
         return False
 
-    def _coarse_candidates(self, image: NDArray[np.float32], agent: int, cx: float, cy: float,
-                           dx: NDArray[np.float64], dy: NDArray[np.float64], angles: NDArray[np.float64],
-                           coarse_bank: NDArray[np.float64]) -> list[Start]:
-        """(score, agent, turn, (heading, x, y)) of ``agent``'s best start at each quarter turn: the
-        identity pixels at every shift (dx, dy) of (cx, cy) and heading in ``angles`` [canonical px,
-        rad], correlated with the coarse bank."""
-        px, py = self._identity_xy
-        cos, sin = np.cos(angles), np.sin(angles)
+    def _coarse_candidates(self, image: NDArray[np.float32], agents: list[int], cx: float, cy: float) -> list[Start]:
+        """(score, agent, turn, (heading, x, y)) of each agent's best start at each quarter turn: the
+        identity pixels at every start of :attr:`_starts` around (cx, cy) [canonical px], correlated
+        with the coarse bank."""
+        (map_x, map_y), (dx, dy, angles) = self._start_maps, self._starts
         # All the patches in one remap: the identity pixels of each start, rotated and shifted.
-        map_x = (cos * px + sin * py + cx + dx).astype(np.float32)
-        map_y = (-sin * px + cos * py + cy + dy).astype(np.float32)
-        samples = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-        samples -= samples.mean(axis=1, keepdims=True)
-        norms = np.linalg.norm(samples, axis=1, keepdims=True)
-        table = np.where(norms > 1e-6, (samples / np.maximum(norms, 1e-6)) @ coarse_bank[4 * agent:4 * agent + 4].T,
-                         -1.0)
+        samples = cv2.remap(image, map_x + np.float32(cx), map_y + np.float32(cy), cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+        columns = [4 * agent + turn for agent in agents for turn in range(4)]
+        # The bank's rows have zero mean: a row's product with a sample is that with the sample's
+        # deviation from its mean, so only the samples' norms are needed (float32: a start, not a score).
+        dots = samples @ self._coarse_columns[:, columns]
+        count = samples.shape[1]
+        sums = samples.sum(axis=1, dtype=np.float64)
+        variance = np.einsum('ij,ij->i', samples, samples, dtype=np.float64) - sums * sums / count
+        table = np.where(variance[:, None] > 1e-3 * count, dots / np.sqrt(np.maximum(variance, 1e-9))[:, None], -1.0)
         best_start = np.argmax(table, axis=0)
-        return [(float(table[k, turn]), agent, turn, (float(angles[k, 0]), cx + float(dx[k, 0]), cy + float(dy[k, 0])))
-                for turn, k in enumerate(best_start.tolist())]
+        return [(float(table[k, j]), agents[j // 4], j % 4, (float(angles[k]), cx + float(dx[k]), cy + float(dy[k])))
+                for j, k in enumerate(best_start.tolist())]
 
     def _rotation_free_centre(self, image: NDArray[np.float32], agent: int) -> tuple[float, float] | None:
         """Where ``agent``'s rotation-invariant template correlates best with ``image`` [canonical px,
-        sub-pixel], or None if nothing there looks like a marker's centre."""
-        response = cv2.matchTemplate(image, self.rotation_free[agent], cv2.TM_CCOEFF_NORMED)
+        sub-pixel] within ``_CENTRE_REACH`` of the window's middle (a window of one marker holds it
+        near there; farther, the template's best fit is the floor at the window's edge), or None if
+        nothing there looks like a marker's centre."""
+        height, width = image.shape
+        reach = self._CENTRE_REACH * self.side + self.centre
+        mx, my = (width - 1) / 2, (height - 1) / 2
+        x0, y0 = max(0, int(math.floor(mx - reach)) - 1), max(0, int(math.floor(my - reach)) - 1)
+        x1, y1 = min(width, int(math.ceil(mx + reach)) + 2), min(height, int(math.ceil(my + reach)) + 2)
+        if x1 - x0 < self.side or y1 - y0 < self.side:
+            return None
+        response = cv2.matchTemplate(image[y0:y1, x0:x1], self.rotation_free[agent], cv2.TM_CCOEFF_NORMED)
         _, peak, _, (px, py) = cv2.minMaxLoc(response)
         if peak < 0.1:  # no marker-like centre at all (the bank and the alignment check the rest)
             return None
-        cx, cy = float(px) + self.centre, float(py) + self.centre
+        cx, cy = float(px + x0) + self.centre, float(py + y0) + self.centre
         if 0 < px < response.shape[1] - 1 and 0 < py < response.shape[0] - 1:  # sub-pixel: parabola through 3
             left, mid, right = (float(r) for r in response[py, px - 1:px + 2])
             if left - 2 * mid + right < 0:
