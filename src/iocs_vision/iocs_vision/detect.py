@@ -286,10 +286,11 @@ class OrbDetector:
                 vector = _normalised(np.rot90(template, turn), self.identity_mask)
                 bank.append(vector if vector is not None else np.zeros(int(self.identity_mask.sum())))
         self.bank = np.array(bank)
-        self._blurred: dict[tuple[int, int], tuple[NDArray[np.float32], NDArray[np.float64]]] = {}
+        self._blurred: dict[tuple[int, int], tuple[tuple, NDArray[np.float64], tuple]] = {}
         self._blurred_banks: dict[int, NDArray[np.float64]] = {}
         self._blurred_raw: dict[int, NDArray[np.float64]] = {}
         self._bleeds: dict[int, NDArray[np.float32]] = {}
+        self._bleed_terms: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         self._own_blurred: dict[int, NDArray[np.float64]] = {}
         # Rotation-invariant markers: each template at every heading, averaged inside the inscribed
         # circle (outside it: that mean, so it adds nothing to the correlation). They find a marker's
@@ -333,15 +334,24 @@ class OrbDetector:
 
     def _aligner(self, template: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
         """Precomputed inverse-compositional Gauss-Newton terms of one template (interior pixels)."""
+        return self._aligner_of(*self._steepest(template))
+
+    def _steepest(self, template: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """A template's steepest-descent images of the similarity (interior pixels x 4, before
+        intensity normalisation) and its interior values; both linear in the template."""
         gy, gx = np.gradient(template.astype(np.float64))
-        values = template[self.mask].astype(np.float64)
-        mean, std = values.mean(), values.std()
-        tn = (values - mean) / std
-        gx, gy = gx[self.mask] / std, gy[self.mask] / std
+        gx, gy = gx[self.mask], gy[self.mask]
         x, y = self._xs, self._ys
         # Similarity warp [[1 + p0, -p1, p2], [p1, 1 + p0, p3]]: its Jacobian at p = 0.
-        steepest = np.column_stack([gx * x + gy * y, gy * x - gx * y, gx, gy])
-        descent = np.linalg.inv(steepest.T @ steepest) @ steepest.T
+        return np.column_stack([gx * x + gy * y, gy * x - gx * y, gx, gy]), template[self.mask].astype(np.float64)
+
+    def _aligner_of(self, steepest: NDArray[np.float64], values: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+        """The terms of :meth:`_aligner` from :meth:`_steepest`'s."""
+        mean, std = values.mean(), values.std()
+        tn = (values - mean) / std
+        steepest = steepest / std
+        descent = np.linalg.solve(steepest.T @ steepest, steepest.T)
         # One product per step: rows of H^-1 J^T and a row of ones (the patch's sum); with the
         # patch's mean m and deviation s, a step is (H^-1 J^T v - m H^-1 J^T 1) / s - H^-1 J^T tn.
         rows = np.vstack([descent, np.ones(len(tn))]).astype(np.float32)
@@ -649,20 +659,27 @@ class OrbDetector:
         vector = _normalised(patch, self.identity_mask)
         if vector is None:
             return 0
+        scores = self._fitting_blur_rows(agent) @ vector
+        best = int(np.argmax(scores))
+        return best if scores[best] >= scores[0] + lead else 0
+
+    def _fitting_blur_rows(self, agent: int) -> NDArray[np.float64]:
+        """``agent``'s bank row (no turn) through every blur model, 0 = none."""
         if agent not in self._own_blurred:
             rows = [self.bank[4 * agent]] + [self._blurred_bank(b)[4 * agent] for b in range(1, len(BLURS))]
             self._own_blurred[agent] = np.array(rows)
-        scores = self._own_blurred[agent] @ vector
-        best = int(np.argmax(scores))
-        return best if scores[best] >= scores[0] + lead else 0
+        return self._own_blurred[agent]
 
     def prepare(self) -> None:
         """Build every blurred template and bank now (else the first blurry frame pays for them: about a
         second of one core, long enough for a lock-step camera run on a loaded machine to look stalled)."""
         for blur in range(1, len(BLURS)):
             self._blurred_bank(blur)
-            for agent in range(len(self.bank) // 4):
+            self._bleed_steepest(blur)
+            for agent in range(self.num_agents):
                 self._blurred_model(agent, blur)
+        for agent in range(self.num_agents):
+            self._fitting_blur_rows(agent)
 
     def _blurred_template(self, agent: int, blur: int, turn: int = 0) -> NDArray[np.float32]:
         """``agent``'s template turned ``turn`` quarter turns, seen through ``blur`` on a floor of ink
@@ -685,17 +702,26 @@ class OrbDetector:
             self._bleeds[blur] = np.ascontiguousarray(bleed[pad:pad + self.side, pad:pad + self.side])
         return self._bleeds[blur]
 
-    def _blurred_model(self, agent: int, blur: int) -> tuple[NDArray[np.float32], tuple, NDArray[np.float64]]:
-        """``agent``'s template through ``blur``, its aligner, and the least-squares fit (3 x interior
-        pixels) of an aligned patch as gain, floor and offset: ``patch ~ g T + h bleed + o``."""
+    def _blurred_model(self, agent: int, blur: int) -> tuple[tuple, NDArray[np.float64], tuple]:
+        """``agent``'s template through ``blur``: its aligner, the least-squares fit (3 x interior
+        pixels) of an aligned patch as gain, floor and offset (``patch ~ g T + h bleed + o``), and
+        :meth:`_steepest` of the template (float32, to add the floor's)."""
         key = (agent, blur)
         if key not in self._blurred:
             template = self._blurred_template(agent, blur)
             inner = slice(1, self.side - 1)
             basis = np.column_stack([template[inner, inner].ravel(), self._floor_bleed(blur)[inner, inner].ravel(),
                                      np.ones((self.side - 2) ** 2)]).astype(np.float64)
-            self._blurred[key] = (template, self._aligner(template), np.linalg.pinv(basis))
+            steepest, values = self._steepest(template)
+            self._blurred[key] = (self._aligner_of(steepest, values), np.linalg.pinv(basis),
+                                  (steepest.astype(np.float32), values.astype(np.float32)))
         return self._blurred[key]
+
+    def _bleed_steepest(self, blur: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`_steepest` of :meth:`_floor_bleed` (the same for every agent)."""
+        if blur not in self._bleed_terms:
+            self._bleed_terms[blur] = self._steepest(self._floor_bleed(blur))
+        return self._bleed_terms[blur]
 
     def _blurred_bank(self, blur: int) -> NDArray[np.float64]:
         """The identity bank seen through motion blur ``blur`` (in the patch's coordinates), floor of ink."""
@@ -735,7 +761,7 @@ class OrbDetector:
         if blur == 0:
             aligned = self._gauss_newton(image, self.aligners[agent], warp, iterations)
             return None if aligned is None else (*aligned, 0.0)
-        template, aligner, fit = self._blurred_model(agent, blur)
+        aligner, fit, (steepest, values) = self._blurred_model(agent, blur)
         aligned = self._gauss_newton(image, aligner, warp, iterations)
         if aligned is None:
             return None
@@ -743,8 +769,10 @@ class OrbDetector:
         if gain <= 1e-6:
             return (*aligned, 0.0)
         floor = float(np.clip(level / gain, 0.0, 400.0))
-        floored = self._gauss_newton(image, self._aligner(template + np.float32(floor) * self._floor_bleed(blur)),
-                                     aligned[0], iterations)
+        # The template with the floor is T + floor * bleed: its steepest images add up the same way.
+        bleed_steepest, bleed_values = self._bleed_steepest(blur)
+        floored = self._gauss_newton(image, self._aligner_of(steepest + floor * bleed_steepest,
+                                                             values + floor * bleed_values), aligned[0], iterations)
         return None if floored is None else (*floored, floor)
 
     def _gauss_newton(self, image: NDArray[np.float32], aligner: tuple[NDArray[np.float32], NDArray[np.float64]],
