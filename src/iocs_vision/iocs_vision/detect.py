@@ -460,25 +460,31 @@ class OrbDetector:
             return False
         step = self._SEARCH_STEP * side
         agents = list(range(self.num_agents)) if only is None else [only]
-        # Centres: the window's own (a candidate window is a blob's box grown evenly, a tracking window
-        # is centred on the prediction: median 0.6 px off at 20 px under blur), for every agent, and
-        # where each agent's rotation-invariant template peaks (better where the blob is cut or grown
-        # by the floor), for that agent.
+        # Centres: first the window's own (a candidate window is a blob's box grown evenly, a tracking
+        # window is centred on the prediction: median 0.6 px off at 20 px under blur), for every agent;
+        # if that gives no marker, where each agent's rotation-invariant template peaks (better where
+        # the blob is cut or grown by the floor), for that agent.
         middle = ((image.shape[1] - 1) / 2, (image.shape[0] - 1) / 2)
-        centres: list[tuple[float, float, list[int]]] = [(*middle, list(agents))]
+        if self._verify_best(image, self._coarse_candidates(image, agents, *middle), to_frame, accepted):
+            return True
+        centres: list[tuple[float, float, list[int]]] = []
         for agent in agents:
             peak = self._rotation_free_centre(image, agent)
-            if peak is None:
+            if peak is None or math.hypot(peak[0] - middle[0], peak[1] - middle[1]) <= step:
                 continue
             near = [c for c in centres if math.hypot(peak[0] - c[0], peak[1] - c[1]) <= step]
             if not near:
                 centres.append((*peak, [agent]))
-            elif agent not in near[0][2]:
+            else:
                 near[0][2].append(agent)  # peaks of several agents at one place: one set of starts
         candidates = [start for cx, cy, group in centres for start in self._coarse_candidates(image, group, cx, cy)]
-        candidates.sort(key=lambda c: -c[0])
-        # The best few (agent, quarter turn) at their best heading, each aligned and identified:
-        # under blur the first one is often a look-alike.
+        return bool(candidates) and self._verify_best(image, candidates, to_frame, accepted)
+
+    def _verify_best(self, image: NDArray[np.float32], candidates: list[Start], to_frame: tuple[float, float, int, int],
+                     accepted: dict[int, Detection]) -> bool:
+        """Align and verify the best few starts of the search without keypoints (under blur the
+        first one is often a look-alike); True at the first marker accepted."""
+        candidates = sorted(candidates, key=lambda c: -c[0])
         for score, agent, turn, pose in candidates[:3]:
             if score < 0.5 * self.min_correlation:
                 break
