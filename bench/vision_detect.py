@@ -6,7 +6,9 @@ The frames and the scoring are ``iocs_vision.evaluation`` (the same as tests/ioc
 the PNGs of ``iocs-markers`` imaged like a camera would, at 20, 40, 80 and 120 px, random headings,
 every frame a new scene. Acquisition: no prediction; tracking: predictions within a tenth of a
 side of the truth (a tracker's previous pose). fps is CPU time of the detecting thread with
-``cv2.setNumThreads(1)``: one core, and less sensitive to a loaded machine than wall time.
+``cv2.setNumThreads(1)`` and numpy's BLAS on one thread (``OPENBLAS_NUM_THREADS=1``, set by the
+script): one core, and less sensitive to a loaded machine than wall time. Every detector builds its
+blurred templates first (``prepare()``, as the vision node does), so no condition pays for them.
 
     bench/vision_detect.py [--frames 64] [--sizes 20,40,80,120] [--compare-with GIT_REF] [--aruco]
     bench/vision_detect.py --snapshot docs/vision_frame.png
@@ -22,6 +24,7 @@ import argparse
 import functools
 import importlib
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -63,9 +66,27 @@ def old_orb(ref: str, side: int, agents: int) -> Callable[..., Any]:
     """The ORB detector of commit ``ref`` for ``agents`` markers of ``side`` px (its own templates)."""
     detect, markers = old_modules(ref)
     try:
-        return detect.OrbDetector(agents, side).detect
+        return prepared(detect.OrbDetector(agents, side))
     except TypeError:  # before issue 13: OrbDetector(templates)
-        return detect.OrbDetector([markers.orb_template(i, side) for i in range(agents)]).detect
+        return prepared(detect.OrbDetector([markers.orb_template(i, side) for i in range(agents)]))
+
+
+def prepared(detector: Any) -> Callable[..., Any]:
+    """``detector.detect`` after its ``prepare()`` (if it has one): the vision node builds the blurred
+    templates before the first frame, and the first condition measured should not pay for them."""
+    if hasattr(detector, 'prepare'):
+        detector.prepare()
+    return detector.detect
+
+
+def one_core() -> None:
+    """Run this script again with numpy's BLAS on one thread, unless it is already: OpenBLAS starts a
+    thread per core for the detector's larger products, and on a busy machine their spinning made
+    the detecting thread's CPU time several times what the work takes (a 135 x 900 x 24 product:
+    430 us with two threads, 95 us with one)."""
+    if os.environ.get('OPENBLAS_NUM_THREADS') != '1' or os.environ.get('OMP_NUM_THREADS') != '1':
+        os.environ.update(OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1')
+        os.execv(sys.executable, [sys.executable, *sys.argv])
 
 
 def row(name: str, side: int, agents: int, condition: str, score: Score) -> str:
@@ -126,6 +147,7 @@ def main() -> None:
     if args.figure:
         figure(args.figure)
         return
+    one_core()
     cv2.setNumThreads(1)
     sizes = [int(s) for s in args.sizes.split(',')]
     conditions = args.conditions.split(',')
@@ -142,10 +164,10 @@ def main() -> None:
     totals: dict[str, Score] = {}
     for side in sizes:
         agents = 6 if side <= 80 else 4
-        detectors: list[tuple[str, Callable[..., Any], str]] = [('orb acquire', OrbDetector(agents, side).detect,
+        detectors: list[tuple[str, Callable[..., Any], str]] = [('orb acquire', prepared(OrbDetector(agents, side)),
                                                                  'orb')]
         if not args.no_tracking:
-            detectors.append(('orb track', OrbDetector(agents, side).detect, 'orb'))
+            detectors.append(('orb track', prepared(OrbDetector(agents, side)), 'orb'))
         if args.compare_with:
             detectors.append((f'orb@{args.compare_with} acquire', old_orb(args.compare_with, side, agents), 'orb'))
             if not args.no_tracking:
