@@ -65,18 +65,13 @@ def test_orb_acquisition_finds_every_marker_at_moderate_noise(acquisition, side)
     assert score.found_fraction >= 0.99, score.summary()
 
 
-@pytest.mark.parametrize('side', [40, 80, 120])
+@pytest.mark.parametrize('side', SIZES)
 def test_orb_acquisition_under_a_6_px_motion_blur(acquisition, side):
+    # At 20 px the streak is 30 % of the marker and spans two of its cells (2.7 px): ORB finds no
+    # keypoints, the search without them does (centre near the window's middle, heading and
+    # identity from the blurred bank, alignment through the fitted streak and floor).
     score = acquisition[side, 'blur']
     assert score.found_fraction >= 0.95, score.summary()
-
-
-def test_orb_acquisition_of_20_px_markers_under_a_6_px_motion_blur(acquisition):
-    # Not the 95 % of issue 13: a 6 px streak is 30 % of a 20 px marker and spans two of its cells
-    # (2.7 px); ORB finds no keypoints there and the search without them (centre from a
-    # rotation-free template, heading and identity from the bank, blur models) finds 80 %.
-    score = acquisition[20, 'blur']
-    assert score.found_fraction >= 0.75, score.summary()
 
 
 @pytest.mark.parametrize('side', SIZES)

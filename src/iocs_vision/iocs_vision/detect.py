@@ -209,6 +209,7 @@ class OrbDetector:
     _BLUR = 0.8  # px (canonical): least Gaussian blur of the alignment templates
     _CAMERA_BLUR = 0.5  # px (frame): a camera's own softness, which upsampled small markers show enlarged
     _REFINE_LEAD = 0.02  # a blur model refines a sharp match's pose if it correlates this much better
+    _REFINE_SIGMA = 2.4  # ... and is at least this long (deviation along it) [canonical px]
     _RIVAL_GAP = 0.35  # bank entries this close to a hypothesis's correlation are aligned as rivals
     _SEARCH_STEP = 0.08  # shifts of the search without keypoints [marker sides]
     _CENTRE_REACH = 0.3  # how far from a window's middle the search without keypoints looks [marker sides]
@@ -452,9 +453,10 @@ class OrbDetector:
 
     def _search_without_keypoints(self, image: NDArray[np.float32], to_frame: tuple[float, float, int, int],
                                   accepted: dict[int, Detection], only: int | None) -> bool:
-        """A window of one marker without usable keypoints: its centre from the rotation-invariant
-        template, its heading and identity from the identity bank at headings 6 degrees apart,
-        then the same alignment and identity check as an ORB hypothesis."""
+        """A window of one marker without usable keypoints: its centre near the window's middle (else
+        where an agent's rotation-invariant template peaks), its heading and identity from the coarse
+        identity bank at headings 6 degrees apart, then the same alignment and identity check as an
+        ORB hypothesis."""
         side = self.side
         if image.shape[0] < side + 2 or image.shape[1] < side + 2:
             return False
@@ -579,18 +581,20 @@ class OrbDetector:
         sharp = self._identify(image, agent, warp, 0)
         if sharp is not None and sharp[2] >= self.min_correlation:
             return self._refined(image, sharp)
+        fallback = None if sharp is None else sharp[:4]
         start = warp if sharp is None or sharp[0] != agent else sharp[1]
-        blur = self._fitting_blur(image, agent, start)
+        blur = self._fitting_blur(image, agent, start, vector=None if sharp is None or sharp[0] != agent else sharp[4])
         if blur == 0:
-            return sharp
+            return fallback
         blurred = self._identify(image, agent, start, blur)
         if blurred is None or blurred[2] < self.min_blurred_correlation or (
                 sharp is not None and blurred[2] <= sharp[2]):
-            return sharp
-        return blurred
+            return fallback
+        return blurred[:4]
 
     def _identify(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64], blur: int
-                  ) -> tuple[int, NDArray[np.float64], float, float] | None:
+                  ) -> tuple[int, NDArray[np.float64], float, float, NDArray[np.float64]] | None:
+        """:meth:`identify` through one blur model (0: sharp), and the winner's normalised identity pixels."""
         aligned = self._align(image, agent, warp, blur)
         if aligned is None:
             return None
@@ -601,7 +605,7 @@ class OrbDetector:
         bank = self._floor_bank(blur, floor)
         scores = bank @ vector
         own = 4 * agent
-        results = {own: (agent, warp, float(scores[own]))}
+        results = {own: (agent, warp, float(scores[own]), vector)}
         order = np.argsort(-scores)
         for entry in order[:4]:
             entry = int(entry)
@@ -612,21 +616,22 @@ class OrbDetector:
             rival_blur = _turned_blur(blur, turn)
             rival_aligned = self._align(image, rival, start, rival_blur)
             if rival_aligned is None:
-                results[entry] = (rival, start, float(scores[entry]))
+                results[entry] = (rival, start, float(scores[entry]), None)
                 continue
             rival_vector = _normalised(rival_aligned[1], self.identity_mask)
             rival_bank = self._floor_bank(rival_blur, rival_aligned[2])
             score = float(rival_bank[4 * rival] @ rival_vector) if rival_vector is not None else -1.0
-            results[entry] = (rival, rival_aligned[0], score)
+            results[entry] = (rival, rival_aligned[0], score, rival_vector)
         ranked = sorted(results.values(), key=lambda r: -r[2])
         winner = ranked[0]
         others = [r[2] for r in ranked[1:]]
         # Entries not re-aligned keep their raw score (all below the hypothesis by the gap).
         unaligned = [float(scores[k]) for k in range(len(scores)) if k not in results]
         runner_up = max(others + unaligned) if others or unaligned else -1.0
-        return winner[0], winner[1], winner[2], runner_up
+        return winner[0], winner[1], winner[2], runner_up, winner[3]
 
-    def _refined(self, image: NDArray[np.float32], identified: tuple[int, NDArray[np.float64], float, float]
+    def _refined(self, image: NDArray[np.float32],
+                 identified: tuple[int, NDArray[np.float64], float, float, NDArray[np.float64] | None]
                  ) -> tuple[int, NDArray[np.float64], float, float]:
         """A sharp identification with its pose from the blur model that fits it clearly better, if any.
 
@@ -635,34 +640,33 @@ class OrbDetector:
         off (median) and 0.06-0.14 px biased along the marker's x; through the fitted blur 0.02 px.
         The identity and its scores stay those of the sharp check.
         """
-        agent, warp, score, runner_up = identified
-        blur = self._fitting_blur(image, agent, warp, lead=self._REFINE_LEAD)
-        if blur == 0:
-            return identified
+        agent, warp, score, runner_up, vector = identified
+        blur = self._fitting_blur(image, agent, warp, lead=self._REFINE_LEAD, vector=vector)
+        if BLURS[blur][0] < self._REFINE_SIGMA:  # a short blur moves the centre by < 0.01 px (40 px, 6 px streak)
+            return agent, warp, score, runner_up
         aligned = self._align(image, agent, warp, blur)
         if aligned is None:
-            return identified
+            return agent, warp, score, runner_up
         refined, patch, floor = aligned
         vector = _normalised(patch, self.identity_mask)
         if vector is None or float(self._floor_bank(blur, floor)[4 * agent] @ vector) <= score:
-            return identified
+            return agent, warp, score, runner_up
         moved = math.hypot(refined[0, 2] - warp[0, 2], refined[1, 2] - warp[1, 2])
         turned = abs(math.remainder(math.atan2(refined[1, 0], refined[0, 0]) - math.atan2(warp[1, 0], warp[0, 0]),
                                     2 * math.pi))
         if moved > 0.1 * self.side or turned > 0.1:  # another optimum, not a refinement
-            return identified
+            return agent, warp, score, runner_up
         return agent, refined, score, runner_up
 
-    def _fitting_blur(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64], lead: float = 0.0
-                      ) -> int:
+    def _fitting_blur(self, image: NDArray[np.float32], agent: int, warp: NDArray[np.float64], lead: float = 0.0,
+                      vector: NDArray[np.float64] | None = None) -> int:
         """The blur model (index in BLURS, 0 = none) under which ``agent``'s template
-        at ``warp`` correlates best with the image; 0 unless it beats the sharp template by ``lead``."""
-        c = self.centre
-        m = warp.copy()
-        m[:, 2] -= c * (warp[:, 0] + warp[:, 1])
-        patch = cv2.warpAffine(image, m, (self.side, self.side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                               borderMode=cv2.BORDER_REPLICATE)
-        vector = _normalised(patch, self.identity_mask)
+        at ``warp`` correlates best with the image; 0 unless it beats the sharp template by ``lead``.
+        ``vector``: the normalised identity pixels of the patch at ``warp``, if known already."""
+        if vector is None:
+            patch = cv2.warpAffine(image, self._patch_map(warp), (self.side, self.side),
+                                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+            vector = _normalised(patch, self.identity_mask)
         if vector is None:
             return 0
         scores = self._fitting_blur_rows(agent) @ vector
