@@ -790,24 +790,30 @@ class OrbDetector:
                       ) -> tuple[NDArray[np.float64], NDArray[np.float32]] | None:
         """The alignment of :meth:`_align` with one template's precomputed terms: (warp, patch) or None."""
         rows, constants = aligner
-        offsets, targets = constants[:4], constants[4:]
+        o0, o1, o2, o3, t0_, t1_, t2_, t3_ = constants.tolist()
         count = rows.shape[1]
         side = self.side
         c = self.centre
         a, b, e = (float(x) for x in warp[0])
         d_, f_, g = (float(x) for x in warp[1])  # warp = [[a, b, e], [d_, f_, g]]
-        inner = slice(1, side - 1)
+        # Each step warps the interior only (template pixels 1 .. side - 2: its origin is pixel 1).
+        inner = (side - 2, side - 2)
+        m = np.empty((2, 3))
+        patch = np.empty(inner, dtype=np.float32)
+        values = patch.reshape(-1)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
         for _ in range(iterations):
-            m = np.array([[a, b, e - c * (a + b)], [d_, f_, g - c * (d_ + f_)]])
-            patch = cv2.warpAffine(image, m, (side, side), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                   borderMode=cv2.BORDER_REPLICATE)
-            values = patch[inner, inner].ravel()
-            products = rows @ values
-            mean = float(products[4]) / count
+            m[0, 0], m[0, 1], m[0, 2] = a, b, e - (c - 1.0) * (a + b)
+            m[1, 0], m[1, 1], m[1, 2] = d_, f_, g - (c - 1.0) * (d_ + f_)
+            cv2.warpAffine(image, m, inner, dst=patch, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+            q0, q1, q2, q3, total = (rows @ values).tolist()
+            mean = total / count
             variance = float(values @ values) / count - mean * mean
             if variance < 1e-6:
                 return None
-            p0, p1, p2, p3 = (float(x) for x in (products[:4] - mean * offsets) / math.sqrt(variance) - targets)
+            scale = 1.0 / math.sqrt(variance)
+            p0, p1 = (q0 - mean * o0) * scale - t0_, (q1 - mean * o1) * scale - t1_
+            p2, p3 = (q2 - mean * o2) * scale - t2_, (q3 - mean * o3) * scale - t3_
             # w <- w o step^-1, step = [[1 + p0, -p1, p2], [p1, 1 + p0, p3]] (a similarity)
             alpha, beta = 1.0 + p0, p1
             norm = alpha * alpha + beta * beta
