@@ -77,7 +77,7 @@ def test_orb_acquisition_under_a_6_px_motion_blur(acquisition, side):
 @pytest.mark.parametrize('side', SIZES)
 def test_orb_acquisition_in_every_condition(acquisition, side):
     for name in CONDITIONS:
-        least = 0.97 if side >= 40 and name != 'blur' else (0.95 if side >= 40 else 0.75)
+        least = 0.95 if name == 'blur' else 0.97
         assert acquisition[side, name].found_fraction >= least, (name, acquisition[side, name].summary())
 
 
@@ -97,6 +97,16 @@ def test_orb_is_sub_pixel_and_unbiased(acquisition, side):
     assert distorted.position_percentiles()[0] <= 0.5 and distorted.heading_percentiles()[0] <= 0.02
 
 
+@pytest.mark.parametrize('side', SIZES)
+def test_orb_is_unbiased_in_every_condition(acquisition, side):
+    # Each condition on its own, not pooled: a template that leaves out the floor's light that a
+    # blur carries into the marker was 0.1 px off along the marker's x at 20 px under the streak.
+    for name, condition in CONDITIONS.items():
+        if not condition.distortion:
+            score = acquisition[side, name]
+            assert max(abs(b) for b in score.bias()) <= 0.05, (name, score.summary())
+
+
 def test_orb_never_reports_a_robot_on_another_robots_marker(acquisition):
     total = Score()
     for score in acquisition.values():
@@ -111,7 +121,7 @@ def test_orb_tracking_finds_every_marker(prints, side):
     for name in ('moderate', 'blur', 'texture'):
         trial = Trial('orb', side, agents_for(side), CONDITIONS[name], 12, seed=17)
         score = score_frames(detector.detect, trial_frames(trial, prints['orb']), side, track=True)
-        assert score.found_fraction >= (0.99 if side >= 40 or name != 'blur' else 0.75), (name, score.summary())
+        assert score.found_fraction >= (0.99 if side >= 40 or name != 'blur' else 0.95), (name, score.summary())
         assert score.wrong_marker == 0 and score.spurious == 0
 
 
