@@ -289,7 +289,7 @@ class OrbDetector:
         self.bank = np.array(bank)
         self._blurred: dict[tuple[int, int], tuple[tuple, NDArray[np.float64], tuple]] = {}
         self._blurred_banks: dict[int, NDArray[np.float64]] = {}
-        self._blurred_raw: dict[int, NDArray[np.float64]] = {}
+        self._blurred_raw: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}  # rows, bleed
         self._bleeds: dict[int, NDArray[np.float32]] = {}
         self._bleed_terms: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         self._own_blurred: dict[int, NDArray[np.float64]] = {}
@@ -619,8 +619,8 @@ class OrbDetector:
                 results[entry] = (rival, start, float(scores[entry]), None)
                 continue
             rival_vector = _normalised(rival_aligned[1], self.identity_mask)
-            rival_bank = self._floor_bank(rival_blur, rival_aligned[2])
-            score = float(rival_bank[4 * rival] @ rival_vector) if rival_vector is not None else -1.0
+            rival_row = self._floor_bank(rival_blur, rival_aligned[2], 4 * rival)[0]
+            score = float(rival_row @ rival_vector) if rival_vector is not None else -1.0
             results[entry] = (rival, rival_aligned[0], score, rival_vector)
         ranked = sorted(results.values(), key=lambda r: -r[2])
         winner = ranked[0]
@@ -649,7 +649,7 @@ class OrbDetector:
             return agent, warp, score, runner_up
         refined, patch, floor = aligned
         vector = _normalised(patch, self.identity_mask)
-        if vector is None or float(self._floor_bank(blur, floor)[4 * agent] @ vector) <= score:
+        if vector is None or float(self._floor_bank(blur, floor, 4 * agent)[0] @ vector) <= score:
             return agent, warp, score, runner_up
         moved = math.hypot(refined[0, 2] - warp[0, 2], refined[1, 2] - warp[1, 2])
         turned = abs(math.remainder(math.atan2(refined[1, 0], refined[0, 0]) - math.atan2(warp[1, 0], warp[0, 0]),
@@ -737,22 +737,24 @@ class OrbDetector:
         """The identity bank seen through motion blur ``blur`` (in the patch's coordinates), floor of ink."""
         return self._floor_bank(blur, 0.0)
 
-    def _floor_bank(self, blur: int, floor: float) -> NDArray[np.float64]:
+    def _floor_bank(self, blur: int, floor: float, entry: int | None = None) -> NDArray[np.float64]:
         """The identity bank through ``blur`` on a floor of ``floor`` (template grey levels: ink 0,
-        paper 255); the sharp bank for blur 0."""
+        paper 255), or only its row ``entry`` (1 x pixels); the sharp bank for blur 0."""
         if blur == 0:
-            return self.bank
+            return self.bank if entry is None else self.bank[entry:entry + 1]
         if blur not in self._blurred_raw:
             rows = [self._blurred_template(agent, blur, turn)[self.identity_mask].astype(np.float64)
                     for agent in range(self.num_agents) for turn in range(4)]
-            self._blurred_raw[blur] = np.array(rows)
+            self._blurred_raw[blur] = (np.array(rows), self._floor_bleed(blur)[self.identity_mask].astype(np.float64))
         if floor == 0.0 and blur in self._blurred_banks:
-            return self._blurred_banks[blur]
-        raw = self._blurred_raw[blur] + floor * self._floor_bleed(blur)[self.identity_mask].astype(np.float64)
+            bank = self._blurred_banks[blur]
+            return bank if entry is None else bank[entry:entry + 1]
+        raw, bleed = self._blurred_raw[blur]
+        raw = (raw if entry is None else raw[entry:entry + 1]) + floor * bleed
         raw -= raw.mean(axis=1, keepdims=True)
         norms = np.linalg.norm(raw, axis=1, keepdims=True)
         bank = np.where(norms > 1e-6, raw / np.maximum(norms, 1e-6), 0.0)
-        if floor == 0.0:
+        if floor == 0.0 and entry is None:
             self._blurred_banks[blur] = bank
         return bank
 
