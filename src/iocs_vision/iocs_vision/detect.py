@@ -400,16 +400,20 @@ class OrbDetector:
         # canonical pixel c <-> frame pixel x0 + (c + 0.5) * r - 0.5 (resize maps pixel centres)
         to_frame = (width / out_w, height / out_h, x0, y0)
         image = canonical.astype(np.float32)
-        # A window of one marker (or around one prediction) is searched without keypoints first: the
-        # marker is near its middle, and that search costs less than ORB's keypoints and matching.
-        if (single or only is not None) and self._search_without_keypoints(image, to_frame, accepted, only):
+        # A candidate window of one marker is searched without keypoints first: the marker is near
+        # its middle (the blob's), and that search costs less than ORB's keypoints, matching and fits.
+        # Around a prediction (a tenth of a side off, in a window three sides wide) ORB comes first:
+        # there the search without keypoints missed the middle a third of the time and cost twice ORB.
+        if single and only is None and self._search_without_keypoints(image, to_frame, accepted, only):
             return
         # Keypoints in proportion to the window's area (ORB keeps the strongest): about
         # ``window_features`` per marker-sized window, the rest would be the floor's noise.
         self.orb.setMaxFeatures(int(max(self.window_features,
                                         self.window_features * out_w * out_h / (2.2 * self.side) ** 2)))
         keypoints, descriptors = self.orb.detectAndCompute(canonical, None)
-        self._match_keypoints(image, keypoints, descriptors, to_frame, accepted, only, single)
+        if not self._match_keypoints(image, keypoints, descriptors, to_frame, accepted, only, single) and (
+                only is not None):
+            self._search_without_keypoints(image, to_frame, accepted, only)
 
     def _match_keypoints(self, image: NDArray[np.float32], keypoints: list, descriptors: NDArray | None,
                          to_frame: tuple[float, float, int, int], accepted: dict[int, Detection], only: int | None,
