@@ -14,9 +14,12 @@ to report a robot on another robot's marker:
    that size; keypoints from ORB's pyramid levels are mapped back with the half-pixel correction
    that OpenCV leaves out (:func:`keypoint_positions`).
 3. Hamming kNN with a ratio test against every agent's template at once, a 4-DoF similarity fit
-   (RANSAC) per agent, accepted only at a plausible scale.
+   (RANSAC) per agent, accepted only at a plausible scale. A candidate window of one marker is
+   first searched without keypoints (centre near its middle, heading and identity from a blurred
+   bank), which costs less and also finds small blurred markers that ORB has no keypoints for.
 4. Refinement: the fit is refined by direct alignment of the template (inverse-compositional
-   Gauss-Newton, affine, normalised intensities), which gives sub-pixel centre and heading.
+   Gauss-Newton, similarity, normalised intensities), which gives sub-pixel centre and heading;
+   under blur through a blur model with the floor's light it carries into the marker fitted too.
 5. Identity: the aligned patch is compared (normalised cross-correlation) with every agent's
    template at all four quarter turns. It must match its own template at the fitted heading, well
    enough and clearly better than anything else; a hypothesis that matches another (agent, turn)
