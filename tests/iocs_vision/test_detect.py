@@ -7,6 +7,7 @@ is acquisition only (no tracking prior). The thresholds are those of issue 13.
 """
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -113,6 +114,18 @@ def test_orb_never_reports_a_robot_on_another_robots_marker(acquisition):
         total = total.merge(score)
     assert total.frames >= 2000
     assert total.wrong_marker == 0 and total.wrong_heading == 0 and total.spurious == 0, total.summary()
+
+
+def test_small_blurred_markers_on_a_bright_floor_are_found_and_unbiased(prints):
+    # A floor as bright as the paper (beyond the issue's conditions): under a 6 px streak its light
+    # reaches 6 canonical px into a 20 px marker. Blur models that left it out found 56.8 % here,
+    # 0.37 px median error, 0.14 px bias; with the floor fitted 93.8 %, 0.015 px, 0.012 px.
+    condition = replace(CONDITIONS['blur'], name='bright floor blur', floor_grey=200.0)
+    trial = Trial('orb', 20, 6, condition, 32, seed=23)
+    score = score_frames(OrbDetector(6, 20).detect, trial_frames(trial, prints['orb']), 20)
+    assert score.found_fraction >= 0.9 and score.wrong_marker == score.wrong_heading == score.spurious == 0, \
+        score.summary()
+    assert max(abs(b) for b in score.bias()) <= 0.05 and score.position_percentiles()[0] <= 0.1, score.summary()
 
 
 @pytest.mark.parametrize('side', SIZES)

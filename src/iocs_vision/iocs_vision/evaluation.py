@@ -49,6 +49,7 @@ class Condition:
         distortion: radial lens distortion k1 of the camera in :func:`lens` (0: none); truth is
             then where the marker's centre appears in the distorted frame.
         scale_jitter: markers appear this much larger or smaller (uniform) than the nominal side.
+        floor_grey: the floor's grey level [0-255] before lighting (None: random, 70-190).
     """
 
     name: str = 'moderate'
@@ -60,6 +61,7 @@ class Condition:
     floor: str = 'plain'
     distortion: float = 0.0
     scale_jitter: float = 0.05
+    floor_grey: float | None = None
 
 
 # The conditions of the tests and the bench. "moderate" is the everyday case (noise sigma 5, mild
@@ -143,7 +145,7 @@ def photograph(markers: list[Frame], poses: NDArray[np.float64], condition: Cond
     width, height = size
     ink = float(rng.uniform(15, 45)) if ink is None else ink
     paper = float(rng.uniform(190, 235)) if paper is None else paper
-    frame = _floor(condition.floor, size, rng)
+    frame = _floor(condition.floor, size, rng, condition.floor_grey)
     for marker, pose in zip(markers, poses, strict=True):
         _print_onto(frame, marker, pose, ink, paper)
     if condition.light:
@@ -252,9 +254,12 @@ def disc_kernel(radius: float) -> NDArray[np.float32]:
     return kernel / kernel.sum()
 
 
-def _floor(kind: str, size: tuple[int, int], rng: np.random.Generator) -> NDArray[np.float32]:
+def _floor(kind: str, size: tuple[int, int], rng: np.random.Generator, grey_level: float | None = None
+           ) -> NDArray[np.float32]:
     width, height = size
-    grey = np.float32(rng.uniform(70, 190))
+    grey = np.float32(rng.uniform(70, 190))  # drawn either way: a given grey leaves the rest of the scene as it was
+    if grey_level is not None:
+        grey = np.float32(grey_level)
     if kind == 'plain':
         return np.full((height, width), grey, dtype=np.float32)
     if kind == 'gradient':
