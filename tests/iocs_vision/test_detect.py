@@ -7,6 +7,7 @@ is acquisition only (no tracking prior). The thresholds are those of issue 13.
 """
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -65,24 +66,19 @@ def test_orb_acquisition_finds_every_marker_at_moderate_noise(acquisition, side)
     assert score.found_fraction >= 0.99, score.summary()
 
 
-@pytest.mark.parametrize('side', [40, 80, 120])
+@pytest.mark.parametrize('side', SIZES)
 def test_orb_acquisition_under_a_6_px_motion_blur(acquisition, side):
+    # At 20 px the streak is 30 % of the marker and spans two of its cells (2.7 px): ORB finds no
+    # keypoints, the search without them does (centre near the window's middle, heading and
+    # identity from the blurred bank, alignment through the fitted streak and floor).
     score = acquisition[side, 'blur']
     assert score.found_fraction >= 0.95, score.summary()
-
-
-def test_orb_acquisition_of_20_px_markers_under_a_6_px_motion_blur(acquisition):
-    # Not the 95 % of issue 13: a 6 px streak is 30 % of a 20 px marker and spans two of its cells
-    # (2.7 px); ORB finds no keypoints there and the search without them (centre from a
-    # rotation-free template, heading and identity from the bank, blur models) finds 80 %.
-    score = acquisition[20, 'blur']
-    assert score.found_fraction >= 0.75, score.summary()
 
 
 @pytest.mark.parametrize('side', SIZES)
 def test_orb_acquisition_in_every_condition(acquisition, side):
     for name in CONDITIONS:
-        least = 0.97 if side >= 40 and name != 'blur' else (0.95 if side >= 40 else 0.75)
+        least = 0.95 if name == 'blur' else 0.97
         assert acquisition[side, name].found_fraction >= least, (name, acquisition[side, name].summary())
 
 
@@ -102,6 +98,16 @@ def test_orb_is_sub_pixel_and_unbiased(acquisition, side):
     assert distorted.position_percentiles()[0] <= 0.5 and distorted.heading_percentiles()[0] <= 0.02
 
 
+@pytest.mark.parametrize('side', SIZES)
+def test_orb_is_unbiased_in_every_condition(acquisition, side):
+    # Each condition on its own, not pooled: a template that leaves out the floor's light that a
+    # blur carries into the marker was 0.1 px off along the marker's x at 20 px under the streak.
+    for name, condition in CONDITIONS.items():
+        if not condition.distortion:
+            score = acquisition[side, name]
+            assert max(abs(b) for b in score.bias()) <= 0.05, (name, score.summary())
+
+
 def test_orb_never_reports_a_robot_on_another_robots_marker(acquisition):
     total = Score()
     for score in acquisition.values():
@@ -110,13 +116,25 @@ def test_orb_never_reports_a_robot_on_another_robots_marker(acquisition):
     assert total.wrong_marker == 0 and total.wrong_heading == 0 and total.spurious == 0, total.summary()
 
 
+def test_small_blurred_markers_on_a_bright_floor_are_found_and_unbiased(prints):
+    # A floor as bright as the paper (beyond the issue's conditions): under a 6 px streak its light
+    # reaches 6 canonical px into a 20 px marker. Blur models that left it out found 56.8 % here,
+    # 0.37 px median error, 0.14 px bias; with the floor fitted 93.8 %, 0.015 px, 0.012 px.
+    condition = replace(CONDITIONS['blur'], name='bright floor blur', floor_grey=200.0)
+    trial = Trial('orb', 20, 6, condition, 32, seed=23)
+    score = score_frames(OrbDetector(6, 20).detect, trial_frames(trial, prints['orb']), 20)
+    assert score.found_fraction >= 0.9 and score.wrong_marker == score.wrong_heading == score.spurious == 0, \
+        score.summary()
+    assert max(abs(b) for b in score.bias()) <= 0.05 and score.position_percentiles()[0] <= 0.1, score.summary()
+
+
 @pytest.mark.parametrize('side', SIZES)
 def test_orb_tracking_finds_every_marker(prints, side):
     detector = OrbDetector(agents_for(side), side)
     for name in ('moderate', 'blur', 'texture'):
         trial = Trial('orb', side, agents_for(side), CONDITIONS[name], 12, seed=17)
         score = score_frames(detector.detect, trial_frames(trial, prints['orb']), side, track=True)
-        assert score.found_fraction >= (0.99 if side >= 40 or name != 'blur' else 0.75), (name, score.summary())
+        assert score.found_fraction >= (0.99 if side >= 40 or name != 'blur' else 0.95), (name, score.summary())
         assert score.wrong_marker == 0 and score.spurious == 0
 
 
