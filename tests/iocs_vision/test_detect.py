@@ -159,14 +159,27 @@ def test_aruco_on_printed_tags(prints, side):
         assert score.position_percentiles()[0] <= 0.25 and max(abs(b) for b in score.bias()) <= 0.05
 
 
-def test_markers_of_robots_not_in_the_fleet_give_no_pose(prints):
-    # Agents 3-5 in view, a detector for agents 0-2: nothing may be reported.
-    rng = np.random.default_rng(8)
-    detector = OrbDetector(3, 40)
-    for _ in range(20):
-        poses = np.array([[rng.uniform(60, 580), y, rng.uniform(-3, 3), 40.0] for y in (80.0, 240.0, 400.0)])
-        frame, _ = photograph(prints['orb'][3:6], poses, CONDITIONS['moderate'], rng)
-        assert detector.detect(frame) == {}
+FOREIGN = {'moderate': CONDITIONS['moderate'], 'blur': CONDITIONS['blur'], 'defocus': CONDITIONS['defocus'],
+           'bright floor': replace(CONDITIONS['blur'], name='bright floor blur', floor_grey=200.0)}
+
+
+@pytest.mark.parametrize(('side', 'name'), [(side, name) for side in (20, 30) for name in FOREIGN] + [(40, 'moderate')])
+def test_markers_of_robots_not_in_the_fleet_give_no_pose(prints, side, name):
+    # Agents 3-5 in view, a detector for agents 0-2: nothing may be reported, in acquisition nor
+    # around predictions on the foreign markers. With the blur-model matches counted from 0.75
+    # (now 0.85) a fleet robot was put on a foreign marker 18 times in 24 frames at 20 px under
+    # blur or defocus and at 30 px under defocus (blurred correlation 0.75-0.83; a fleet marker's
+    # own 0.87-1.0); these 12 frames failed at 20 and 30 px under blur and defocus.
+    rng = np.random.default_rng([8, side, len(name)])
+    detector = OrbDetector(3, side)
+    reported = []
+    for frame_index in range(12):
+        poses = np.array([[rng.uniform(60, 580), y, rng.uniform(-3, 3), side] for y in (80.0, 240.0, 400.0)])
+        frame, truth = photograph(prints['orb'][3:6], poses, FOREIGN[name], rng)
+        predictions = {i: (float(truth[i, 0]), float(truth[i, 1])) for i in range(3)}
+        for mode, hits in (('acquisition', detector.detect(frame)), ('tracking', detector.detect(frame, predictions))):
+            reported += [(frame_index, mode, agent, round(hit.score, 3)) for agent, hit in hits.items()]
+    assert reported == []
 
 
 def test_one_robot_seen_at_two_places_gives_no_pose(prints):

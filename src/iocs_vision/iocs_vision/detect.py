@@ -133,8 +133,10 @@ def keypoint_positions(keypoints: list, image_size: tuple[int, int], scale_facto
 
 
 # Blur models of the alignment when a sharp template does not fit (small markers, moving robots,
-# defocus): a Gaussian of deviation sigma along angle theta and 0.5 px across it [canonical px,
-# template coordinates, theta modulo pi], or isotropic; index 0 is no blur. COARSE is the
+# defocus): (sigma along, sigma across, theta) [canonical px, template coordinates, theta modulo pi].
+# The first ones are isotropic Gaussians (sigma along = across); the others are streaks, an even line
+# along theta of the same deviation as a box (length sigma * sqrt(12)) softened by a Gaussian of 0.5 px
+# across it (:func:`_blur_kernel`); index 0 is no blur. COARSE is the
 # isotropic one that a search without keypoints aligns with first (a wide basin).
 _BLUR_DIRECTIONS = 12
 BLURS: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0), (1.5, 1.5, 0.0), (2.5, 2.5, 0.0)] + [
@@ -202,9 +204,11 @@ class OrbDetector:
         min_margin: how much better the patch must match its own template at the fitted heading
             than any other agent's template or any other quarter turn.
         min_blurred_correlation: the correlation a match through a blur model (:data:`BLURS`)
-            must reach: a smeared template also correlates with a marker half on the floor
-            (measured: such wrong poses 0.70-0.73 at 20 px under blur and defocus; correct
-            matches through a blur model 0.75 and more at 20 px, 0.88 and more at 40-80 px).
+            must reach: a smeared template also correlates with a marker half on the floor and
+            with the printed marker of an agent not in the fleet (measured with the line-kernel
+            streaks: foreign markers at 20-40 px under blur, defocus and a bright floor at most
+            0.825 over 11000 blur-model matches; correct matches through a blur model 0.87 and
+            more but for one of 0.79, at 20 px on a bright floor, tracked).
     """
 
     _PAD = 12  # px of floor around a template, so that ORB finds keypoints at its edges
@@ -212,14 +216,16 @@ class OrbDetector:
     _BLUR = 0.8  # px (canonical): least Gaussian blur of the alignment templates
     _CAMERA_BLUR = 0.5  # px (frame): a camera's own softness, which upsampled small markers show enlarged
     _REFINE_LEAD = 0.02  # a blur model refines a sharp match's pose if it correlates this much better
-    _REFINE_SIGMA = 2.4  # ... and is at least this long (deviation along it) [canonical px]
+    # ... and is at least this long (deviation along it [canonical px]): the longest streaks, and the
+    # widest isotropic model (COARSE, 2.5: a strong defocus), which passes too.
+    _REFINE_SIGMA = 2.4
     _RIVAL_GAP = 0.35  # bank entries this close to a hypothesis's correlation are aligned as rivals
     _SEARCH_STEP = 0.08  # shifts of the search without keypoints [marker sides]
     _CENTRE_REACH = 0.3  # how far from a window's middle the search without keypoints looks [marker sides]
 
     def __init__(self, num_agents: int, marker_px: float, roi: float = 3.0, min_inliers: int = 5,
                  ratio: float = 0.8, min_correlation: float = 0.7, min_margin: float = 0.2,
-                 min_blurred_correlation: float = 0.75,
+                 min_blurred_correlation: float = 0.85,
                  template_features: int = 400, window_features: int = 80, levels: int = 4,
                  canonical: int = CANONICAL) -> None:
         if num_agents < 1:
@@ -318,7 +324,6 @@ class OrbDetector:
         coarse_mask = self.identity_mask.copy()
         coarse_mask[1::2, :] = False
         coarse_mask[:, 1::2] = False
-        coarse_mask &= self.identity_mask
         rows = [_normalised(self._blurred_template(agent, COARSE, turn), coarse_mask)
                 for agent in range(num_agents) for turn in range(4)]
         self._coarse_columns = np.array([r if r is not None else np.zeros(int(coarse_mask.sum())) for r in rows],
@@ -800,6 +805,9 @@ class OrbDetector:
                       warp: NDArray[np.float64], iterations: int
                       ) -> tuple[NDArray[np.float64], NDArray[np.float32]] | None:
         """The alignment of :meth:`_align` with one template's precomputed terms: (warp, patch) or None."""
+        # warpAffine writes into ``patch`` (and ``values``, its view) only if the image is float32 too;
+        # of any other type it would allocate a new patch and every step would see the first one.
+        assert image.dtype == np.float32, image.dtype
         rows, constants = aligner
         o0, o1, o2, o3, t0_, t1_, t2_, t3_ = constants.tolist()
         count = rows.shape[1]
