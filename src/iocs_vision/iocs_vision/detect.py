@@ -652,7 +652,8 @@ class OrbDetector:
         A 20 px marker under a 6 px streak still matches its sharp template (0.7-0.9) but that
         template leaves out the streak and the floor's light it carries in: its centre was 0.16 px
         off (median) and 0.06-0.14 px biased along the marker's x; through the fitted blur 0.02 px.
-        The identity and its scores stay those of the sharp check.
+        The identity and its scores stay those of the sharp check; the blurred pose is taken only
+        if it stays near and its patch still tells its own template clearly from every other.
         """
         agent, warp, score, runner_up, vector = identified
         blur = self._fitting_blur(image, agent, warp, lead=self._REFINE_LEAD, vector=vector)
@@ -663,7 +664,14 @@ class OrbDetector:
             return agent, warp, score, runner_up
         refined, patch, floor = aligned
         vector = _normalised(patch, self.identity_mask)
-        if vector is None or float(self._floor_bank(blur, floor, 4 * agent)[0] @ vector) <= score:
+        if vector is None:
+            return agent, warp, score, runner_up
+        # The pose moved (correct refinements at 20 px under the streak: up to 0.07 side, 0.05 rad):
+        # the patch at the new pose must still match its own template through the blur better than
+        # at the sharp pose, and clearly better than any other (agent, turn) of that blurred bank.
+        scores = self._floor_bank(blur, floor) @ vector
+        own = 4 * agent
+        if float(scores[own]) <= score or float(scores[own]) - float(np.delete(scores, own).max()) < self.min_margin:
             return agent, warp, score, runner_up
         moved = math.hypot(refined[0, 2] - warp[0, 2], refined[1, 2] - warp[1, 2])
         turned = abs(math.remainder(math.atan2(refined[1, 0], refined[0, 0]) - math.atan2(warp[1, 0], warp[0, 0]),
