@@ -167,9 +167,10 @@ FOREIGN = {'moderate': CONDITIONS['moderate'], 'blur': CONDITIONS['blur'], 'defo
 def test_markers_of_robots_not_in_the_fleet_give_no_pose(prints, side, name):
     # Agents 3-5 in view, a detector for agents 0-2: nothing may be reported, in acquisition nor
     # around predictions on the foreign markers. With the blur-model matches counted from 0.75
-    # (now 0.85) a fleet robot was put on a foreign marker 18 times in 24 frames at 20 px under
-    # blur or defocus and at 30 px under defocus (blurred correlation 0.75-0.83; a fleet marker's
-    # own 0.87-1.0); these 12 frames failed at 20 and 30 px under blur and defocus.
+    # (now 0.9) a fleet robot was put on a foreign marker 18 times in 24 frames at 20 px under
+    # blur or defocus and at 30 px under defocus (blurred correlation 0.75-0.81, up to 0.848 seen;
+    # a fleet marker's own mostly 0.95-1.0); these 12 frames failed at 20 and 30 px under blur and
+    # defocus.
     rng = np.random.default_rng([8, side, len(name)])
     detector = OrbDetector(3, side)
     reported = []

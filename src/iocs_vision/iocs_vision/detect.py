@@ -206,9 +206,9 @@ class OrbDetector:
         min_blurred_correlation: the correlation a match through a blur model (:data:`BLURS`)
             must reach: a smeared template also correlates with a marker half on the floor and
             with the printed marker of an agent not in the fleet (measured with the line-kernel
-            streaks: foreign markers at 20-40 px under blur, defocus and a bright floor at most
-            0.825 over 11000 blur-model matches; correct matches through a blur model 0.87 and
-            more but for one of 0.79, at 20 px on a bright floor, tracked).
+            streaks, foreign markers at 20-40 px in eight conditions, acquired and tracked: at
+            most 0.848 over 30000 blur-model matches, at 20 px under a 6 px streak; correct
+            matches through a blur model mostly 0.95-1.0, a few 0.79-0.89, which are lost).
     """
 
     _PAD = 12  # px of floor around a template, so that ORB finds keypoints at its edges
@@ -225,7 +225,7 @@ class OrbDetector:
 
     def __init__(self, num_agents: int, marker_px: float, roi: float = 3.0, min_inliers: int = 5,
                  ratio: float = 0.8, min_correlation: float = 0.7, min_margin: float = 0.2,
-                 min_blurred_correlation: float = 0.85,
+                 min_blurred_correlation: float = 0.9,
                  template_features: int = 400, window_features: int = 80, levels: int = 4,
                  canonical: int = CANONICAL) -> None:
         if num_agents < 1:
