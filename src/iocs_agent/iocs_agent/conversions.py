@@ -1,8 +1,9 @@
 """Messages <-> arrays: the one translation between ROS messages and the pure modules.
 
-The per-tick messages (poses, agent states, commands) also come as CDR bytes (:mod:`iocs_agent.wire`):
-the agents and the simulator publish and take those (``*_bytes``, ``*_fields``); the other nodes use
-the message objects. Both forms go through the same checks here.
+The per-tick messages (poses, agent states, commands, sensed robots) also come as CDR bytes
+(:mod:`iocs_agent.wire`): the agents and the simulator publish and take those (``*_bytes``,
+``*_fields``); the other nodes use the message objects. Both forms go through the same checks here
+(the bytes are read a little more strictly: see :func:`pose_fields`).
 """
 
 from __future__ import annotations
