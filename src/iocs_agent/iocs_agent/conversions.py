@@ -87,6 +87,18 @@ def _deserialize(data: bytes | bytearray | memoryview, msg_type: type) -> Any:
         raise ValueError(f'not a {msg_type.__name__}: {exc}') from None
 
 
+def _checked_yaw(x: float, y: float, qx: float, qy: float, qz: float, qw: float, what: str) -> float:
+    """The yaw [rad] of a pose's quaternion, once position and quaternion are finite and the quaternion
+    is a rotation (unit length within 1 %); raises ValueError naming ``what`` otherwise."""
+    parts = (x, y, qx, qy, qz, qw)
+    if not all(math.isfinite(v) for v in parts):
+        raise ValueError(f'{what} has non-finite parts: {parts}')
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if abs(norm - 1.0) > 0.01:
+        raise ValueError(f'{what}: orientation is not a unit quaternion (norm {norm:.3g})')
+    return quaternion_to_yaw(qx, qy, qz, qw)
+
+
 def pose_fields(msg: PoseStamped | bytes) -> PoseFields:
     """The fields of a PoseStamped, given as the message or as its CDR bytes (raw subscription).
 
@@ -118,13 +130,7 @@ def msg_to_pose(msg: PoseStamped | PoseFields, frame: str | None = WORLD_FRAME) 
     f = msg if isinstance(msg, PoseFields) else pose_fields(msg)
     if frame is not None and f.frame_id != frame:
         raise ValueError(f'pose in frame {f.frame_id[:40]!r}, expected {frame!r}')
-    parts = (f.x, f.y, f.qx, f.qy, f.qz, f.qw)
-    if not all(math.isfinite(v) for v in parts):
-        raise ValueError(f'pose has non-finite parts: {parts}')
-    norm = math.sqrt(f.qx * f.qx + f.qy * f.qy + f.qz * f.qz + f.qw * f.qw)
-    if abs(norm - 1.0) > 0.01:
-        raise ValueError(f'pose orientation is not a unit quaternion (norm {norm:.3g})')
-    return np.array([f.x, f.y, quaternion_to_yaw(f.qx, f.qy, f.qz, f.qw)])
+    return np.array([f.x, f.y, _checked_yaw(f.x, f.y, f.qx, f.qy, f.qz, f.qw, 'pose')])
 
 
 #: Most things a PoseArray of sensed robots or obstacle points may hold (a 64-robot fleet, 8 IR points).
@@ -185,13 +191,7 @@ def msg_to_points(msg: PoseArray | PoseArrayFields | bytes, frame: str) -> Float
         raise ValueError(f'sensed points in frame {f.frame_id[:40]!r}, expected {frame!r}')
     out = np.empty((len(f.poses), 3))
     for k, (x, y, _z, qx, qy, qz, qw) in enumerate(f.poses):
-        parts = (x, y, qx, qy, qz, qw)
-        if not all(math.isfinite(v) for v in parts):
-            raise ValueError(f'sensed point {k} has non-finite parts: {parts}')
-        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        if abs(norm - 1.0) > 0.01:
-            raise ValueError(f'sensed point {k}: orientation is not a unit quaternion (norm {norm:.3g})')
-        out[k] = (x, y, quaternion_to_yaw(qx, qy, qz, qw))
+        out[k] = (x, y, _checked_yaw(x, y, qx, qy, qz, qw, f'sensed point {k}'))
     return out
 
 
