@@ -69,14 +69,20 @@ def _header(stamp_ns: int, frame_id: str) -> bytes:
     return struct.pack('<iII', stamp_ns // _NS, stamp_ns % _NS, len(frame)) + frame
 
 
-def _read_header(data: bytes, what: str) -> tuple[str, int, str, int]:
-    """Byte order, stamp [ns], frame id, and the offset after the ``std_msgs/Header``, counted from the
-    end of the 4-byte encapsulation header (CDR aligns from there; add 4 to index ``data``)."""
-    if len(data) < 16:
+def _byte_order(data: bytes, least: int, what: str) -> str:
+    """The ``struct`` byte order of a payload of at least ``least`` bytes in plain CDR."""
+    if len(data) < least:
         raise WireError(f'{what}: {len(data)} bytes, too short for a message')
     order = _ORDER.get(bytes(data[:2]))
     if order is None:
         raise UnsupportedEncodingError(f'{what}: encapsulation {bytes(data[:2]).hex()} is not plain CDR')
+    return order
+
+
+def _read_header(data: bytes, what: str) -> tuple[str, int, str, int]:
+    """Byte order, stamp [ns], frame id, and the offset after the ``std_msgs/Header``, counted from the
+    end of the 4-byte encapsulation header (CDR aligns from there; add 4 to index ``data``)."""
+    order = _byte_order(data, 16, what)
     sec, nanosec, length = struct.unpack_from(order + 'iII', data, 4)
     end = 16 + length
     if length == 0 or end > len(data) or data[end - 1] != 0:
@@ -192,9 +198,4 @@ def encode_twist(linear_x: float, angular_z: float) -> bytes:
 
 def decode_twist(data: bytes) -> tuple[float, float, float, float, float, float]:
     """A ``geometry_msgs/Twist``: (linear x, y, z, angular x, y, z); raises as :func:`decode_pose_stamped`."""
-    if len(data) < 52:
-        raise WireError(f'Twist: {len(data)} bytes, too short')
-    order = _ORDER.get(bytes(data[:2]))
-    if order is None:
-        raise UnsupportedEncodingError(f'Twist: encapsulation {bytes(data[:2]).hex()} is not plain CDR')
-    return struct.unpack_from(order + '6d', data, 4)
+    return struct.unpack_from(_byte_order(data, 52, 'Twist') + '6d', data, 4)
