@@ -55,3 +55,26 @@ def test_a_nameless_publisher_is_a_stranger_only_after_the_grace_period():
     assert 'without ROS node names' in stranger and 'gid 01.02' in stranger
     node.infos = [FakeInfo('iocs_sim', '/', [1, 2])]  # its names arrived: it was ours after all
     assert watch.strangers('/t', {'/iocs_sim'}) == []
+
+
+class CountingNode(FakeNode):
+    def __init__(self, infos):
+        super().__init__(infos)
+        self.queries = 0
+
+    def get_publishers_info_by_topic(self, topic):
+        self.queries += 1
+        return super().get_publishers_info_by_topic(topic)
+
+
+def test_within_a_round_each_topic_is_asked_of_the_graph_once():
+    node = CountingNode([FakeInfo('intruder', '/', [7])])
+    watch = PublisherWatch(node)
+    with watch.round():
+        assert watch.strangers('/t', {'/iocs_sim'}) == ['/intruder (gid 07)']
+        assert watch.strangers('/t', {'/intruder'}) == []  # the same answer, another agent's allowed set
+        watch.strangers('/u', {'/iocs_sim'})
+    assert node.queries == 2
+    node.infos = []
+    assert watch.strangers('/t', {'/iocs_sim'}) == []  # outside a round: asked again
+    assert node.queries == 3

@@ -8,7 +8,7 @@ from conftest import SCENARIOS
 from rclpy.executors import SingleThreadedExecutor
 
 from iocs_agent.formation import in_box
-from iocs_agent.node import AgentNode
+from iocs_agent.node import AgentNode, PackedAgents
 from iocs_agent.scenario import ScenarioError, load_scenario
 from iocs_agent.yamlsafe import dump
 from iocs_bringup.referee import RefereeNode
@@ -26,6 +26,28 @@ def test_agent_subscribes_only_to_itself_its_neighbours_and_the_goal(scenario_pa
         assert not any(t.startswith('/agent_0') for t in topics)  # agent 3 does not observe the leader
     finally:
         node.destroy_node()
+
+
+def test_agents_of_one_process_subscribe_to_a_topic_they_share_once(scenario_path, context):
+    """Agents 1-3 in a pack: every topic one of them needs is subscribed once, by a node that needs it."""
+    pack = PackedAgents()
+    nodes = [AgentNode(i, str(scenario_path), context=context, pack=pack) for i in (1, 2, 3)]
+    try:
+        own = {}
+        for node in nodes:
+            topics = {name for name, _ in node.get_subscriber_names_and_types_by_node(
+                'iocs_agent', f'/agent_{node.agent_id}')} - {'/formation_goal'}
+            allowed = {f'/agent_{j}/{kind}' for j in node.neighbours for kind in ('pose', 'state')}
+            assert topics <= allowed | {f'/agent_{node.agent_id}/pose'}, node.agent_id
+            own[node.agent_id] = topics
+        needed = set().union(*({f'/agent_{j}/pose' for j in [n.agent_id, *n.neighbours]}
+                               | {f'/agent_{j}/state' for j in n.neighbours} for n in nodes))
+        subscribed = [t for topics in own.values() for t in topics]
+        assert sorted(subscribed) == sorted(needed)  # each once: no topic twice
+        assert pack.subscriptions == len(needed) < sum(1 + 2 * len(n.neighbours) for n in nodes)
+    finally:
+        for node in nodes:
+            node.destroy_node()
 
 
 def test_unknown_agent_id_is_a_clear_error(scenario_path, context):

@@ -396,3 +396,143 @@ def test_a_robot_held_still_escapes_and_a_lost_tick_forgets_the_escape():
     assert c.lockstep_command().angular == 0.0
     again = tick(after + 3)
     assert abs(again.angular) < 1e-12 and c.escapes == 1  # held again, from the start
+
+
+# -- the law's steps of several agents taken together (packed lock-step agents) ----------------------
+
+GRAPH = {0: (), 1: (0,), 2: (1, 0), 3: (2, 1, 0)}  # degrees 0 to 3: padding and masks of every width
+
+
+def fleet():
+    return {i: AgentCore(i, list(nbrs), PARAMS, [(0, np.array([0.2 + 0.3 * i, 0.5]))], 0) for i, nbrs in GRAPH.items()}
+
+
+def feed_fleet(cores, tick, rng):
+    """One tick: every agent's own pose, then the neighbours' poses and states, from random poses."""
+    poses = {i: np.array([*rng.uniform(0.1, 1.1, 2), rng.uniform(-3, 3)]) for i in cores}
+    states = {i: cores[i].on_pose(i, tick * DT_NS, poses[i]) for i in cores}
+    for c in cores.values():
+        for j in c.neighbours:
+            c.on_pose(j, tick * DT_NS, poses[j])
+            c.on_state(j, tick, states[j].position_estimate, states[j].psi)
+
+
+def test_steps_taken_together_equal_steps_taken_one_by_one():
+    from iocs_agent.runtime import step_together
+    alone, together = fleet(), fleet()
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    for tick in range(30):
+        feed_fleet(alone, tick, rng_a)
+        feed_fleet(together, tick, rng_b)
+        one_by_one = [alone[i].lockstep_command() for i in GRAPH]
+        batched = step_together([together[i].lockstep_inputs() for i in GRAPH])
+        assert batched == one_by_one  # CommandOut: tick, stamp and the command, exactly
+        for i in GRAPH:
+            a, b = alone[i].state, together[i].state
+            assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__), (tick, i)
+            assert together[i].stepped_tick == tick
+
+
+def test_agents_of_other_control_parameters_are_stepped_apart():
+    from iocs_agent.runtime import step_together
+    cores = fleet()
+    other = AgentCore(1, [0], ControlParams(iocs=False), [(0, np.array([0.5, 0.5]))], 0)
+    cores[1] = other
+    alone = fleet()
+    alone[1] = AgentCore(1, [0], ControlParams(iocs=False), [(0, np.array([0.5, 0.5]))], 0)
+    feed_fleet(cores, 0, np.random.default_rng(2))
+    feed_fleet(alone, 0, np.random.default_rng(2))
+    assert step_together([cores[i].lockstep_inputs() for i in GRAPH]) == [alone[i].lockstep_command() for i in GRAPH]
+
+
+def test_a_batch_waits_for_every_member_and_takes_a_stop_as_it_is():
+    from iocs_agent.runtime import CommandOut, StepBatch
+    cores = fleet()
+    batch = StepBatch()
+    for i in GRAPH:
+        batch.join(i)
+    feed_fleet(cores, 0, np.random.default_rng(1))
+    assert batch.offer(0, cores[0].lockstep_inputs()) == []
+    assert batch.offer(1, cores[1].lockstep_inputs()) == []
+    stop = CommandOut(tick=0, stamp_ns=0, linear=0.0, angular=0.0)  # agent 2 lost its robot this tick
+    assert batch.offer(2, stop) == []
+    assert batch.waiting
+    out = dict(batch.offer(3, cores[3].lockstep_inputs()))
+    assert sorted(out) == [0, 1, 2, 3] and out[2] is stop and not batch.waiting
+    assert all(out[i].tick == 0 and cores[i].stepped_tick == 0 for i in (0, 1, 3))
+
+
+def test_a_member_late_after_a_partial_flush_is_computed_at_once():
+    from iocs_agent.runtime import StepBatch
+    cores = fleet()
+    batch = StepBatch()
+    for i in GRAPH:
+        batch.join(i)
+    feed_fleet(cores, 0, np.random.default_rng(1))
+    for i in (0, 1, 2):
+        batch.offer(i, cores[i].lockstep_inputs())
+    assert [m for m, _ in batch.flush()] == [0, 1, 2]  # the partial flush (a timer in the node)
+    (late,) = batch.offer(3, cores[3].lockstep_inputs())  # the others have their tick 0: nothing to wait for
+    assert late[0] == 3 and late[1].tick == 0
+
+
+def test_a_member_that_leaves_no_longer_holds_the_batch():
+    from iocs_agent.runtime import StepBatch
+    cores = fleet()
+    batch = StepBatch()
+    for i in GRAPH:
+        batch.join(i)
+    feed_fleet(cores, 0, np.random.default_rng(1))
+    for i in (0, 1, 2):
+        batch.offer(i, cores[i].lockstep_inputs())
+    assert [m for m, _ in batch.leave(3)] == [0, 1, 2]  # agent 3 stopped for good
+    assert batch.members == [0, 1, 2]
+
+
+def test_a_waiting_member_whose_next_tick_begins_gets_the_waiting_steps_taken_first():
+    """What the node does before observing a new own pose: the last tick's step must be in the state."""
+    from iocs_agent.runtime import StepBatch
+    cores = fleet()
+    batch = StepBatch()
+    for i in (0, 1):
+        batch.join(i)
+    rng = np.random.default_rng(1)
+    feed_fleet(cores, 0, rng)
+    batch.offer(0, cores[0].lockstep_inputs())
+    assert batch.has_offered(0) and not batch.has_offered(1)
+    before = cores[0].state
+    assert [(m, c.tick) for m, c in batch.flush()] == [(0, 0)]
+    assert cores[0].state is not before and cores[0].stepped_tick == 0
+    feed_fleet({0: cores[0]}, 1, rng)
+    assert batch.offer(0, cores[0].lockstep_inputs()) == []  # agent 1 still owes tick 0: it may come late
+    assert batch.waiting
+
+
+def test_free_running_steps_taken_together_equal_steps_taken_one_by_one():
+    """Free-running (own-pose prediction on): the commands, states and the commands kept for the next
+    prediction are the same whether the steps are taken alone or together."""
+    from iocs_agent.runtime import step_together
+
+    def free_fleet():
+        return {i: AgentCore(i, list(nbrs), PARAMS, [(0, np.array([0.2 + 0.3 * i, 0.5]))], 0, lockstep=False)
+                for i, nbrs in GRAPH.items()}
+
+    alone, together = free_fleet(), free_fleet()
+    rng_a, rng_b = np.random.default_rng(9), np.random.default_rng(9)
+    for tick in range(20):
+        now = tick * DT_NS + 7_000_000  # 7 ms after the stamps: the prediction carries the own pose forward
+        for cores, rng in ((alone, rng_a), (together, rng_b)):
+            poses = {i: np.array([*rng.uniform(0.1, 1.1, 2), rng.uniform(-3, 3)]) for i in cores}
+            states = {i: cores[i].on_pose(i, tick * DT_NS, poses[i], now_ns=now) for i in cores}
+            for c in cores.values():
+                for j in c.neighbours:
+                    c.on_pose(j, tick * DT_NS, poses[j], now_ns=now)
+                    c.on_state(j, tick, states[j].position_estimate, states[j].psi, now_ns=now,
+                               stamp_ns=tick * DT_NS)
+        one_by_one = [alone[i].free_running_command(now, 250_000_000) for i in GRAPH]
+        ready = [together[i].free_running_inputs(now, 250_000_000) for i in GRAPH]
+        assert all(problem == '' for _, problem in ready)
+        assert step_together([r for r, _ in ready]) == [c for c, _ in one_by_one]
+        for i in GRAPH:
+            assert alone[i]._sent == together[i]._sent
+            assert np.array_equal(alone[i].state.position_estimate, together[i].state.position_estimate)

@@ -14,7 +14,9 @@ without ROS node names stays unknown for good).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 from rclpy.node import Node
 
@@ -35,19 +37,41 @@ class PublisherWatch:
         self.grace = grace
         self.clock = clock
         self._nameless_since: dict[tuple[str, str], float] = {}
+        self._round: dict[str, list[Any]] | None = None
+
+    @contextmanager
+    def round(self) -> Iterator[None]:
+        """Within it, each topic's publishers are asked of the graph once, however many callers check it."""
+        self._round = {}
+        try:
+            yield
+        finally:
+            self._round = None
+
+    def _publishers(self, topic: str) -> list[Any]:
+        if self._round is None:
+            return self.node.get_publishers_info_by_topic(topic)
+        infos = self._round.get(topic)
+        if infos is None:
+            infos = self._round[topic] = self.node.get_publishers_info_by_topic(topic)
+        return infos
 
     def strangers(self, topic: str, allowed: Collection[str]) -> list[str]:
         """``full name (gid ...)`` of every publisher of ``topic`` that is not allowed."""
         now = self.clock()
         out = []
-        for info in self.node.get_publishers_info_by_topic(topic):
-            gid = '.'.join(f'{x:02x}' for x in info.endpoint_gid)
+        for info in self._publishers(topic):
             full = full_node_name(info.node_name, info.node_namespace)
             if info.node_name == _UNKNOWN:
+                gid = _gid(info)
                 first = self._nameless_since.setdefault((topic, gid), now)
                 if now - first < self.grace:
                     continue
                 full = f'a DDS participant without ROS node names, for {now - first:.0f} s'
             if full not in allowed:
-                out.append(f'{full} (gid {gid})')
+                out.append(f'{full} (gid {_gid(info)})')
         return out
+
+
+def _gid(info: Any) -> str:
+    return '.'.join(f'{x:02x}' for x in info.endpoint_gid)

@@ -20,7 +20,9 @@ Subscribes to ``/agent_<i>/pose`` of itself and of every agent it observes, thei
 ``/formation_goal``; with the scenario's safety stage on (``control.safety: barrier``) also to its
 own ``/agent_<i>/nearby`` (robots within the sensing radius, from the pose source: the body frame
 ``agent_<i>/base_link``) and ``/agent_<i>/proximity`` (the bridge's IR points), never to another
-agent's sensing. Publishes ``state`` and ``cmd_vel`` in its namespace ``/agent_<i>``.
+agent's sensing. Publishes ``state`` and ``cmd_vel`` in its namespace ``/agent_<i>``. Agents packed
+in one process (:mod:`iocs_agent.pack`) share a subscription of a topic that several of them observe,
+held by one of those (:class:`PackedAgents`).
 """
 
 from __future__ import annotations
@@ -50,7 +52,15 @@ from iocs_agent.conversions import (
     state_to_bytes,
 )
 from iocs_agent.graph import PublisherWatch
-from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy
+from iocs_agent.runtime import (
+    AgentCore,
+    CommandOut,
+    InputBounds,
+    InputError,
+    NeighbourPolicy,
+    StepBatch,
+    StepInputs,
+)
 from iocs_agent.safety import SafetyKind
 from iocs_agent.scenario import Scenario, ScenarioError, load_scenario
 from iocs_agent.spin import LEAN_EXECUTOR, NODE_DEFAULTS, clock_ns, run_node
@@ -70,10 +80,123 @@ def desired_differs(a: list[tuple[int, Any]], b: list[tuple[int, Any]]) -> bool:
     return len(a) != len(b) or any(s != t or not np.allclose(p, q) for (s, p), (t, q) in zip(a, b, strict=True))
 
 
-class AgentNode(Node):
-    """One agent. ``agent_id`` and ``scenario_file`` may be given here or as ROS parameters."""
+class PackedAgents:
+    """What the agent nodes of one process share: common topics, the publisher check, the law's steps.
 
-    def __init__(self, agent_id: int | None = None, scenario_file: str | None = None, **node_kwargs: Any) -> None:
+    - A topic that several of them observe (a neighbour's pose or state, or the own pose of one that
+      another observes) is subscribed once, by the first of them, with that QoS, and every message is
+      handed to each in the order they asked: every node still subscribes only to its own and its
+      neighbours' topics and gets exactly the messages a subscription of its own would give, but the
+      process takes one copy, not one per agent.
+    - The publishers of every input topic are checked in one round a second, one graph query per topic
+      (a check per agent cost 32 agents a fifth of their process's main thread).
+    - The law's step of every member is taken in one call once all have their inputs of the tick
+      (:class:`iocs_agent.runtime.StepBatch`; the simulator or camera sends every pose of a tick at
+      once): 32 agents cost about what one does. The others wait for a member at most
+      :attr:`PARTIAL_AFTER` (lock-step: its inputs come late from another process) or half a tick
+      (free-running: its pose was lost or is late); a member late after that is stepped alone.
+
+    A node made without one gets its own (a pack of one: the same code).
+    """
+
+    #: s a lock-step member that has its inputs waits for the others at most, before the steps are taken.
+    PARTIAL_AFTER = 0.2
+
+    def __init__(self) -> None:
+        self._handlers: dict[tuple[str, tuple[Any, ...]], list[Callable[[bytes], None]]] = {}
+        self._watch: PublisherWatch | None = None
+        self._expected: list[tuple[dict[str, set[str]], Callable[[str], None]]] = []
+        self.steps = StepBatch()
+        self._partial: Any = None  # the timer that ends a member's wait for the others
+        self._partial_running = False
+
+    def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
+                  qos_profile: Any) -> None:
+        """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` if no node of this process has yet."""
+        key = (topic, (qos_profile.history, qos_profile.depth, qos_profile.reliability, qos_profile.durability))
+        handlers = self._handlers.get(key)
+        if handlers is not None:
+            handlers.append(handler)
+            return
+        handlers = self._handlers[key] = [handler]
+
+        def hand_out(data: bytes) -> None:
+            for each in handlers:
+                each(data)
+
+        node.create_subscription(msg_type, topic, hand_out, qos_profile,
+                                 event_callbacks=qos.no_sub_events(), raw=True)
+
+    @property
+    def subscriptions(self) -> int:
+        """Topics subscribed (with distinct QoS)."""
+        return len(self._handlers)
+
+    def expect_publishers(self, node: Node, expected: dict[str, set[str]], on_stranger: Callable[[str], None]) -> None:
+        """Once a second, compare each topic's publishers with the allowed full node names of ``expected``;
+        call ``on_stranger(why)`` while one is not allowed."""
+        if self._watch is None:
+            self._watch = PublisherWatch(node)
+            node.create_timer(1.0, self.check_publishers)
+        self._expected.append((expected, on_stranger))
+
+    def check_publishers(self) -> None:
+        """One round of the publisher check of every agent that asked for it."""
+        assert self._watch is not None
+        with self._watch.round():
+            for expected, on_stranger in self._expected:
+                for topic, allowed in expected.items():
+                    strangers = self._watch.strangers(topic, allowed)
+                    if strangers:
+                        on_stranger(f'unexpected publisher {strangers[0]} on {topic}')
+                        break
+
+    def join_steps(self, node: AgentNode, wait: float) -> None:
+        """An agent whose law steps are taken with the others'; they wait for it at most ``wait`` [s]."""
+        if self._partial is None:
+            self._partial = node.create_timer(wait, self._flush_partial)
+            self._partial.cancel()
+        self.steps.join(node)
+
+    def _flush_partial(self) -> None:
+        self._deliver(self.steps.flush())
+
+    def skip_step(self, node: AgentNode, tick: int) -> None:
+        """A member that stopped its robot instead of stepping in ``tick``."""
+        self._deliver(self.steps.skip(node, tick))
+
+    def leave_steps(self, node: AgentNode) -> None:
+        """A member that commands no more."""
+        self._deliver(self.steps.leave(node))
+
+    def offer_step(self, node: AgentNode, item: StepInputs | CommandOut) -> None:
+        """A member's inputs (or stop) of its tick; every member's command is published once all offered."""
+        self._deliver(self.steps.offer(node, item))
+        if self.steps.waiting and not self._partial_running:
+            self._partial_running = True
+            self._partial.reset()
+
+    def flush_steps(self, node: AgentNode) -> None:
+        """Take the waiting steps now if ``node`` is one of them (its next tick is about to begin)."""
+        if self.steps.has_offered(node):
+            self._deliver(self.steps.flush())
+
+    def _deliver(self, commands: list[tuple[AgentNode, CommandOut]]) -> None:
+        if self._partial_running and not self.steps.waiting:
+            self._partial_running = False
+            self._partial.cancel()
+        for node, command in commands:
+            node.command_ready(command)
+
+
+class AgentNode(Node):
+    """One agent. ``agent_id`` and ``scenario_file`` may be given here or as ROS parameters.
+
+    ``pack``: the :class:`PackedAgents` of the agents of this process (None: the node's own).
+    """
+
+    def __init__(self, agent_id: int | None = None, scenario_file: str | None = None,
+                 pack: PackedAgents | None = None, **node_kwargs: Any) -> None:
         overrides = list(node_kwargs.pop('parameter_overrides', []))
         if agent_id is not None:
             overrides.append(Parameter('agent_id', value=int(agent_id)))
@@ -129,13 +252,13 @@ class AgentNode(Node):
             neighbour_qos.depth = NEIGHBOUR_DEPTH
         # Poses and states arrive as their CDR bytes (raw), read by iocs_agent.wire: rclpy's message objects
         # cost more per message than the control law.
+        self._pack = pack if pack is not None else PackedAgents()
         for agent in [self.agent_id, *self.neighbours]:
-            self.create_subscription(PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
-                                     sub_qos if agent == self.agent_id else neighbour_qos, event_callbacks=sub_events,
-                                     raw=True)
+            self._pack.subscribe(self, PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
+                                 sub_qos if agent == self.agent_id else neighbour_qos)
         for agent in self.neighbours:
-            self.create_subscription(AgentState, names.state_topic(agent), lambda msg, a=agent: self._on_state(a, msg),
-                                     neighbour_qos, event_callbacks=sub_events, raw=True)
+            self._pack.subscribe(self, AgentState, names.state_topic(agent),
+                                 lambda msg, a=agent: self._on_state(a, msg), neighbour_qos)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
         self.safety = self.scenario.safety if self.scenario.safety.kind is not SafetyKind.NONE else None
@@ -144,14 +267,15 @@ class AgentNode(Node):
                                      event_callbacks=sub_events, raw=True)
             self.create_subscription(PoseArray, names.proximity_topic(self.agent_id), self._on_proximity,
                                      qos.subscriber_qos('free'), event_callbacks=sub_events, raw=True)
-        self._watch = PublisherWatch(self)
         if bool(self.get_parameter('check_publishers').value):
-            self.create_timer(1.0, self._check_publishers)
+            self._pack.expect_publishers(self, self.expected_publishers, self._on_stranger)
         if self.mode == 'lockstep':
             self._retry = self.create_timer(0.01, self._flush_command)
             self._retry.cancel()
+            self._pack.join_steps(self, PackedAgents.PARTIAL_AFTER)
         else:
             self.create_timer(self.scenario.control.dt, self._watchdog)
+            self._pack.join_steps(self, 0.5 * self.scenario.control.dt)
         self.get_logger().info(
             f'agent {self.agent_id} ({self.mode}) observes {self.neighbours or "nobody (leader)"}')
 
@@ -170,17 +294,14 @@ class AgentNode(Node):
             names.full_node_name(names.BRIDGE_NODE, names.agent_namespace(self.agent_id))}
         return expected
 
-    def _check_publishers(self) -> None:
-        for topic, allowed in self.expected_publishers.items():
-            strangers = self._watch.strangers(topic, allowed)
-            if strangers:
-                if not self.intruder:
-                    self.intruder = f'unexpected publisher {strangers[0]} on {topic}'
-                    self.get_logger().error(f'{self.intruder}: stopping the robot for the rest of the run')
-                self._stop_for_good()
-                return
+    def _on_stranger(self, why: str) -> None:
+        if not self.intruder:
+            self.intruder = why
+            self.get_logger().error(f'{self.intruder}: stopping the robot for the rest of the run')
+        self._stop_for_good()
 
     def _stop_for_good(self) -> None:
+        self._pack.leave_steps(self)
         self._pending = None
         self._stopped = True
         self.cmd_pub.publish(command_to_bytes(None))
@@ -228,6 +349,8 @@ class AgentNode(Node):
                     return  # free-running: a robot without poses stops by staleness
                 out = self.core.on_lost(agent, msg.stamp_ns)
             else:
+                if agent == self.agent_id:
+                    self._pack.flush_steps(self)  # the last tick's step before this tick's observation
                 out = self.core.on_pose(agent, msg.stamp_ns, msg_to_pose(msg), now_ns=now)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
@@ -237,13 +360,13 @@ class AgentNode(Node):
         if self.mode == 'lockstep':
             self._try_lockstep()
         elif out is not None:
-            command, problem = self.core.free_running_command(now, self.stale_after_ns)
-            self._report_escapes()
-            if problem:
+            ready, problem = self.core.free_running_inputs(now, self.stale_after_ns)
+            if ready is None:
+                self._report_escapes()
                 self._stop(problem)
+                self._pack.skip_step(self, out.tick)
             else:
-                self._stopped = False
-                self.cmd_pub.publish(command_to_bytes(command))
+                self._pack.offer_step(self, ready)
 
     def _on_nearby(self, data: bytes) -> None:
         if self.intruder:
@@ -297,11 +420,21 @@ class AgentNode(Node):
 
     def _try_lockstep(self) -> None:
         assert self.core is not None
-        command = self.core.lockstep_command()
-        if command is not None:
-            self._report_escapes()
-            self._pending = command
-            self._flush_command()
+        ready = self.core.lockstep_inputs()
+        if ready is not None:
+            self._pack.offer_step(self, ready)
+
+    def command_ready(self, command: CommandOut) -> None:
+        """This tick's command, computed (with the other agents' of the process); publish it."""
+        if self.intruder:
+            return
+        self._report_escapes()
+        if self.mode != 'lockstep':
+            self._stopped = False
+            self.cmd_pub.publish(command_to_bytes(command))
+            return
+        self._pending = command
+        self._flush_command()
 
     def _report_escapes(self) -> None:
         assert self.core is not None

@@ -3,11 +3,13 @@
     python -m iocs_agent.pack --agents 0,1,2 --ros-args --params-file FILE
 
 Every agent is an :class:`iocs_agent.node.AgentNode` exactly as in its own process (same topics,
-same parameters, found in the params file by its full name ``/agent_<i>/iocs_agent``); only the
-process, its DDS participant and its executor (:mod:`iocs_agent.spin`) are shared. One process per
-agent costs a participant, a Python interpreter (about 66 MB) and an executor each; LOCALHOST
-discovery matches at most 32 participants. Do not pass ``-r __ns:=...``: every agent has its own
-namespace.
+same parameters, found in the params file by its full name ``/agent_<i>/iocs_agent``, the same
+commands); shared are the process, its DDS participant, its executor (:mod:`iocs_agent.spin`) and
+what :class:`iocs_agent.node.PackedAgents` lists: a topic several of the agents observe is taken
+once, the publisher check runs once a second for all, and the law's steps of a tick are taken in one
+call. One process per agent costs a participant, a Python interpreter (about 66 MB) and an executor
+each; LOCALHOST discovery matches at most 32 participants. Do not pass ``-r __ns:=...``: every agent
+has its own namespace.
 
 Arguments (before ``--ros-args``):
     --agents LIST: comma-separated agent ids, or ranges ``A-B`` (inclusive), e.g. ``0-7,12``.
@@ -19,7 +21,7 @@ import argparse
 import sys
 from functools import partial
 
-from iocs_agent.node import AgentNode
+from iocs_agent.node import AgentNode, PackedAgents
 from iocs_agent.spin import LEAN_EXECUTOR, run_nodes
 
 
@@ -67,7 +69,9 @@ def main(args: list[str] | None = None) -> int:
         ids = parse_agents(options.agents)
     except ValueError as exc:
         parser.error(str(exc))
-    return run_nodes([partial(AgentNode, agent_id=i) for i in ids], 'iocs-agent-pack', ros, executor=LEAN_EXECUTOR)
+    pack = PackedAgents()
+    return run_nodes([partial(AgentNode, agent_id=i, pack=pack) for i in ids], 'iocs-agent-pack', ros,
+                     executor=LEAN_EXECUTOR)
 
 
 if __name__ == '__main__':

@@ -405,6 +405,15 @@ class AgentCore:
 
     def lockstep_command(self) -> CommandOut | None:
         """The command of the last observed tick once every input of that tick is in, else None."""
+        ready = self.lockstep_inputs()
+        return ready if not isinstance(ready, StepInputs) else step_together([ready])[0]
+
+    def lockstep_inputs(self) -> StepInputs | CommandOut | None:
+        """What the last observed tick's command needs, once every input of that tick is in (None before).
+
+        A stop (a robot lost or not seeing a neighbour) is returned as the command itself; otherwise the
+        law's step is still to be taken, alone or with other agents' (:func:`step_together`).
+        """
         tick = self.last_tick
         if tick < 0 or tick <= self.stepped_tick:
             return None
@@ -426,21 +435,20 @@ class AgentCore:
         poses = np.array([slot.poses[j] for j in self.neighbours]).reshape(-1, 3)
         estimates = np.array([slot.states[j][0] for j in self.neighbours]).reshape(-1, 2)
         psi = np.array([slot.states[j][1] for j in self.neighbours])
-        command = self._step(tick, slot.stamp_ns, slot.own_pose, poses, estimates, psi, slot.nearby, None)
         for old in [k for k in self._ticks if k <= tick]:
             del self._ticks[old]
-        return command
+        self.stepped_tick = tick  # taken: the step belongs to whoever computes it now
+        return StepInputs(self, tick, slot.stamp_ns, slot.own_pose, poses, estimates, psi, slot.nearby, None)
 
-    def _step(self, tick: int, stamp_ns: int, own: FloatArray, poses: FloatArray, estimates: FloatArray,
-              psi: FloatArray, nearby: FloatArray | None, now_ns: int | None) -> CommandOut:
-        assert self.state is not None
-        z, eta = relative_measurements(own, poses)
-        mask = np.ones(len(self.neighbours), dtype=bool)
-        self.state, v, omega = step(self.params, self.state, z, eta, estimates, psi, mask, self.desired_at(tick))
-        self.stepped_tick = tick
+    def _finish(self, inputs: StepInputs, state: ControllerState, v: float, omega: float) -> CommandOut:
+        """Keep the law's new state; the command after the safety stage (free-running: recorded as sent)."""
+        self.state = state
+        self.stepped_tick = max(self.stepped_tick, inputs.tick)
         if self.safety is not None:
-            v, omega = self._safe(own, v, omega, nearby, now_ns)
-        return CommandOut(tick=tick, stamp_ns=stamp_ns, linear=float(v), angular=float(omega))
+            v, omega = self._safe(inputs.own, v, omega, inputs.nearby, inputs.now_ns)
+        if not self.lockstep and inputs.now_ns is not None:
+            self._record_command(inputs.now_ns, v, omega)
+        return CommandOut(tick=inputs.tick, stamp_ns=inputs.stamp_ns, linear=float(v), angular=float(omega))
 
     def _safe(self, own: FloatArray, v: float, omega: float, nearby: FloatArray | None,
               now_ns: int | None) -> tuple[float, float]:
@@ -476,18 +484,23 @@ class AgentCore:
         ``problem`` is empty when a command was computed, otherwise it says which input is missing
         or older than ``max_age_ns``, and the caller must stop the robot.
         """
+        ready, problem = self.free_running_inputs(now_ns, max_age_ns)
+        return (None, problem) if ready is None else (step_together([ready])[0], '')
+
+    def free_running_inputs(self, now_ns: int, max_age_ns: int) -> tuple[StepInputs | None, str]:
+        """:meth:`free_running_command` up to the law's step, which is left to the caller (alone or with
+        other agents', :func:`step_together`); a stop is recorded here."""
         own = self._latest_pose.get(self.agent_id)
         if own is None or self.last_tick <= self.stepped_tick:
             return None, 'no new own pose'
-        command, problem = self._free_running_command(now_ns, max_age_ns, own[0])
-        if command is None:
+        ready, problem = self._free_running_inputs(now_ns, max_age_ns, own[0])
+        if ready is None:
             self._forget_escape()
             self._record_command(now_ns, 0.0, 0.0)
-        else:
-            self._record_command(now_ns, command.linear, command.angular)
-        return command, problem
+        self.stepped_tick = self.last_tick
+        return ready, problem
 
-    def _free_running_command(self, now_ns: int, max_age_ns: int, stamp_ns: int) -> tuple[CommandOut | None, str]:
+    def _free_running_inputs(self, now_ns: int, max_age_ns: int, stamp_ns: int) -> tuple[StepInputs | None, str]:
         assert self._own_used is not None
         pose = self._own_used
         if self.policy.max_age is not None:
@@ -499,7 +512,7 @@ class AgentCore:
                 return None, 'missing or stale: nearby robots (safety sensing)'
             nearby = self._latest_nearby[1]
         if self.policy.pairing in ('consistent', 'fresh'):
-            return self._consistent_command(now_ns, max_age_ns, stamp_ns, pose, nearby)
+            return self._consistent_inputs(now_ns, max_age_ns, stamp_ns, pose, nearby)
         missing = []
         for j in self.neighbours:
             p = self._latest_pose.get(j)
@@ -513,7 +526,7 @@ class AgentCore:
         poses = np.array([self._latest_pose[j][1] for j in self.neighbours]).reshape(-1, 3)
         estimates = np.array([self._latest_state[j][1] for j in self.neighbours]).reshape(-1, 2)
         psi = np.array([self._latest_state[j][2] for j in self.neighbours])
-        return self._step(self.last_tick, stamp_ns, pose, poses, estimates, psi, nearby, now_ns), ''
+        return StepInputs(self, self.last_tick, stamp_ns, pose, poses, estimates, psi, nearby, now_ns), ''
 
     def consistent_pair(self, agent: int) -> tuple[int, FloatArray, FloatArray, float] | None:
         """The newest ``(stamp [ns], pose, position estimate, psi)`` of a neighbour whose pose and state of
@@ -525,8 +538,8 @@ class AgentCore:
         stamp = max(common)
         return stamp, poses[stamp], states[stamp][0], states[stamp][1]
 
-    def _consistent_command(self, now_ns: int, max_age_ns: int, stamp_ns: int, pose: FloatArray,
-                            nearby: FloatArray | None) -> tuple[CommandOut | None, str]:
+    def _consistent_inputs(self, now_ns: int, max_age_ns: int, stamp_ns: int, pose: FloatArray,
+                           nearby: FloatArray | None) -> tuple[StepInputs | None, str]:
         pairs, missing = [], []
         for j in self.neighbours:
             pair = self.consistent_pair(j)
@@ -549,7 +562,133 @@ class AgentCore:
         poses = np.array([p[1] for p in pairs]).reshape(-1, 3)
         estimates = np.array([p[2] for p in pairs]).reshape(-1, 2)
         psi = np.array([p[3] for p in pairs])
-        return self._step(self.last_tick, stamp_ns, pose, poses, estimates, psi, nearby, now_ns), ''
+        return StepInputs(self, self.last_tick, stamp_ns, pose, poses, estimates, psi, nearby, now_ns), ''
+
+
+@dataclass(frozen=True)
+class StepInputs:
+    """One agent's inputs of the law's step of one tick (world frame, SI): see :meth:`AgentCore._step`."""
+
+    core: AgentCore
+    tick: int
+    stamp_ns: int
+    own: FloatArray  # (3,)
+    poses: FloatArray  # neighbours (K, 3)
+    estimates: FloatArray  # neighbours' p_hat (K, 2)
+    psi: FloatArray  # neighbours' psi (K,)
+    nearby: FloatArray | None
+    now_ns: int | None
+
+
+_STATE_FIELDS = [f.name for f in dataclasses.fields(ControllerState)]
+
+
+def step_together(steps: list[StepInputs]) -> list[CommandOut]:
+    """The law's step of several agents of one tick in one call of :func:`iocs_agent.law.step`.
+
+    The law broadcasts over leading axes (as in the batch simulator): the agents' states are stacked, the
+    neighbours padded to the largest degree with a mask, and the new states handed back. The results
+    equal one call per agent (masked slots add exact zeros); numpy's cost per call, not per element,
+    is what a tick of a small agent costs, so K agents in one call cost about one. Agents of different
+    control parameters are stepped apart.
+    """
+    if len(steps) > 1 and any(s.core.params != steps[0].core.params for s in steps[1:]):
+        return [c for s in steps for c in step_together([s])]
+    for s in steps:
+        assert s.core.state is not None
+    if len(steps) == 1:
+        s = steps[0]
+        core = s.core
+        assert core.state is not None
+        z, eta = relative_measurements(s.own, s.poses)
+        state, v, omega = step(core.params, core.state, z, eta, s.estimates, s.psi,
+                               np.ones(len(s.psi), dtype=bool), core.desired_at(s.tick))
+        return [core._finish(s, state, float(v), float(omega))]
+    degree = max(len(s.psi) for s in steps)
+    count = len(steps)
+    own = np.array([s.own for s in steps])
+    poses = np.repeat(own[:, None, :], degree, axis=1)  # padding: the own pose (masked out)
+    estimates = np.zeros((count, degree, 2))
+    psi = np.zeros((count, degree))
+    mask = np.zeros((count, degree), dtype=bool)
+    for b, s in enumerate(steps):
+        k = len(s.psi)
+        poses[b, :k], estimates[b, :k], psi[b, :k], mask[b, :k] = s.poses, s.estimates, s.psi, True
+    states = [s.core.state for s in steps]
+    stacked = ControllerState(**{name: np.array([getattr(st, name) for st in states]) for name in _STATE_FIELDS})
+    desired = np.array([s.core.desired_at(s.tick) for s in steps])
+    z, eta = relative_measurements(own, poses)
+    new, v, omega = step(steps[0].core.params, stacked, z, eta, estimates, psi, mask, desired)
+    columns = [getattr(new, name) for name in _STATE_FIELDS]
+    v_list, omega_list = v.tolist(), omega.tolist()
+    return [s.core._finish(s, ControllerState(*(c[b].copy() for c in columns)), v_list[b], omega_list[b])
+            for b, s in enumerate(steps)]
+
+
+class StepBatch:
+    """The law steps of the agents of one process, taken together once every member has its inputs of the
+    tick (:func:`step_together`): members are keys (the agent nodes), items what
+    :meth:`AgentCore.lockstep_inputs` or :meth:`AgentCore.free_running_inputs` returned. A member that
+    commands a stop without the law (free-running, stale inputs) is skipped for that tick (:meth:`skip`)."""
+
+    def __init__(self) -> None:
+        self.members: list[Any] = []
+        self._offered: dict[Any, StepInputs | CommandOut] = {}
+        self._done: dict[Any, int] = {}  # member -> the last tick its command was computed for
+
+    def join(self, member: Any) -> None:
+        self.members.append(member)
+
+    def leave(self, member: Any) -> list[tuple[Any, CommandOut]]:
+        """A member that commands no more (stopped for good); returns what its leaving completes."""
+        if member in self.members:
+            self.members.remove(member)
+        self._offered.pop(member, None)
+        self._done.pop(member, None)
+        return self._complete()
+
+    def has_offered(self, member: Any) -> bool:
+        return member in self._offered
+
+    @property
+    def waiting(self) -> bool:
+        """Some members offered and wait for the others."""
+        return bool(self._offered)
+
+    def offer(self, member: Any, item: StepInputs | CommandOut) -> list[tuple[Any, CommandOut]]:
+        """A member's inputs (or final stop) of its tick; returns every member's command once all offered.
+
+        A member offering a newer tick while the others still wait first gets the waiting ones computed
+        (a member is never held back by more than one tick of the others)."""
+        out: list[tuple[Any, CommandOut]] = []
+        if member in self._offered:
+            out = self.flush()
+        self._offered[member] = item
+        return out + self._complete()
+
+    def skip(self, member: Any, tick: int) -> list[tuple[Any, CommandOut]]:
+        """``member`` has no step of ``tick`` (it stopped the robot); returns what that completes."""
+        out = self.flush() if member in self._offered else []
+        self._done[member] = max(self._done.get(member, -1), tick)
+        return out + self._complete()
+
+    def _complete(self) -> list[tuple[Any, CommandOut]]:
+        """Every member offered, or has its command of the tick offered already (computed without it)."""
+        if not self._offered:
+            return []
+        tick = max(item.tick for item in self._offered.values())
+        if all(m in self._offered or self._done.get(m, -1) >= tick for m in self.members):
+            return self.flush()
+        return []
+
+    def flush(self) -> list[tuple[Any, CommandOut]]:
+        """Compute what was offered now, whether or not every member has."""
+        offered, self._offered = self._offered, {}
+        for m, item in offered.items():
+            self._done[m] = item.tick
+        pending = [(m, i) for m, i in offered.items() if isinstance(i, StepInputs)]
+        commands = dict(zip([m for m, _ in pending], step_together([i for _, i in pending]), strict=True))
+        return [(m, commands[m] if isinstance(i, StepInputs) else i) for m, i in offered.items()]
 
 
 def _keep(history: dict[int, Any], stamp_ns: int, value: Any) -> None:
