@@ -148,8 +148,9 @@ def test_fleet_mode_drives_every_robot_from_one_process(tmp_path, domain_id):
     try:
         expected = [155, 311, 466]  # 0.02 m/s = 155 steps/s
         # Until every robot has its own command and has moved: a link may take a second to come up
-        # on a loaded machine (a fixed 1 s window once left robot 1 standing). 3000 spins: a hang guard.
-        for _ in range(3000):
+        # on a loaded machine (a fixed 1 s window once left robot 1 standing). A spin returns as soon as the
+        # commands published before it are taken (a few ms): 3000 spins once ended before two links were up.
+        for _ in range(30000):
             if [r.emulator.commanded[0] for r in robots] == expected and all(r.pose()[0] > 0 for r in robots):
                 break
             for i, pub in enumerate(pubs):

@@ -455,6 +455,9 @@ def test_a_batch_waits_for_every_member_and_takes_a_stop_as_it_is():
     assert batch.offer(0, cores[0].lockstep_inputs()) == []
     assert batch.offer(1, cores[1].lockstep_inputs()) == []
     stop = CommandOut(tick=0, stamp_ns=0, linear=0.0, angular=0.0)  # agent 2 lost its robot this tick
+    lone = StepBatch()
+    lone.join(2)
+    assert lone.offer(2, stop) == [(2, stop)]  # only stops: no step to take
     assert batch.offer(2, stop) == []
     assert batch.waiting
     out = dict(batch.offer(3, cores[3].lockstep_inputs()))

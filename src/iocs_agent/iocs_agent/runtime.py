@@ -592,6 +592,8 @@ def step_together(steps: list[StepInputs]) -> list[CommandOut]:
     is what a tick of a small agent costs, so K agents in one call cost about one. Agents of different
     control parameters are stepped apart.
     """
+    if not steps:
+        return []
     if len(steps) > 1 and any(s.core.params != steps[0].core.params for s in steps[1:]):
         return [c for s in steps for c in step_together([s])]
     for s in steps:
