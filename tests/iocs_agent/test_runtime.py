@@ -6,7 +6,7 @@ from conftest import SCENARIOS
 
 from iocs_agent.kinematics import integrate_unicycle
 from iocs_agent.law import ControlParams
-from iocs_agent.runtime import AgentCore, InputBounds, InputError, NeighbourPolicy
+from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy, StepBatch, step_together
 from iocs_agent.safety import SafetyParams
 from iocs_agent.scenario import Arena
 
@@ -418,7 +418,6 @@ def feed_fleet(cores, tick, rng):
 
 
 def test_steps_taken_together_equal_steps_taken_one_by_one():
-    from iocs_agent.runtime import step_together
     alone, together = fleet(), fleet()
     rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
     for tick in range(30):
@@ -434,7 +433,6 @@ def test_steps_taken_together_equal_steps_taken_one_by_one():
 
 
 def test_agents_of_other_control_parameters_are_stepped_apart():
-    from iocs_agent.runtime import step_together
     cores = fleet()
     other = AgentCore(1, [0], ControlParams(iocs=False), [(0, np.array([0.5, 0.5]))], 0)
     cores[1] = other
@@ -445,13 +443,17 @@ def test_agents_of_other_control_parameters_are_stepped_apart():
     assert step_together([cores[i].lockstep_inputs() for i in GRAPH]) == [alone[i].lockstep_command() for i in GRAPH]
 
 
-def test_a_batch_waits_for_every_member_and_takes_a_stop_as_it_is():
-    from iocs_agent.runtime import CommandOut, StepBatch
-    cores = fleet()
-    batch = StepBatch()
+def batched_fleet():
+    """The fleet with every agent a member of one batch, fed tick 0."""
+    cores, batch = fleet(), StepBatch()
     for i in GRAPH:
         batch.join(i)
     feed_fleet(cores, 0, np.random.default_rng(1))
+    return cores, batch
+
+
+def test_a_batch_waits_for_every_member_and_takes_a_stop_as_it_is():
+    cores, batch = batched_fleet()
     assert batch.offer(0, cores[0].lockstep_inputs()) == []
     assert batch.offer(1, cores[1].lockstep_inputs()) == []
     stop = CommandOut(tick=0, stamp_ns=0, linear=0.0, angular=0.0)  # agent 2 lost its robot this tick
@@ -466,12 +468,7 @@ def test_a_batch_waits_for_every_member_and_takes_a_stop_as_it_is():
 
 
 def test_a_member_late_after_a_partial_flush_is_computed_at_once():
-    from iocs_agent.runtime import StepBatch
-    cores = fleet()
-    batch = StepBatch()
-    for i in GRAPH:
-        batch.join(i)
-    feed_fleet(cores, 0, np.random.default_rng(1))
+    cores, batch = batched_fleet()
     for i in (0, 1, 2):
         batch.offer(i, cores[i].lockstep_inputs())
     assert [m for m, _ in batch.flush()] == [0, 1, 2]  # the partial flush (a timer in the node)
@@ -480,12 +477,7 @@ def test_a_member_late_after_a_partial_flush_is_computed_at_once():
 
 
 def test_a_member_that_leaves_no_longer_holds_the_batch():
-    from iocs_agent.runtime import StepBatch
-    cores = fleet()
-    batch = StepBatch()
-    for i in GRAPH:
-        batch.join(i)
-    feed_fleet(cores, 0, np.random.default_rng(1))
+    cores, batch = batched_fleet()
     for i in (0, 1, 2):
         batch.offer(i, cores[i].lockstep_inputs())
     assert [m for m, _ in batch.leave(3)] == [0, 1, 2]  # agent 3 stopped for good
@@ -494,7 +486,6 @@ def test_a_member_that_leaves_no_longer_holds_the_batch():
 
 def test_a_waiting_member_whose_next_tick_begins_gets_the_waiting_steps_taken_first():
     """What the node does before observing a new own pose: the last tick's step must be in the state."""
-    from iocs_agent.runtime import StepBatch
     cores = fleet()
     batch = StepBatch()
     for i in (0, 1):
@@ -514,7 +505,6 @@ def test_a_waiting_member_whose_next_tick_begins_gets_the_waiting_steps_taken_fi
 def test_free_running_steps_taken_together_equal_steps_taken_one_by_one():
     """Free-running (own-pose prediction on): the commands, states and the commands kept for the next
     prediction are the same whether the steps are taken alone or together."""
-    from iocs_agent.runtime import step_together
 
     def free_fleet():
         return {i: AgentCore(i, list(nbrs), PARAMS, [(0, np.array([0.2 + 0.3 * i, 0.5]))], 0, lockstep=False)
