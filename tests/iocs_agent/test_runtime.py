@@ -400,7 +400,8 @@ def test_a_robot_held_still_escapes_and_a_lost_tick_forgets_the_escape():
 
 # -- the law's steps of several agents taken together (packed lock-step agents) ----------------------
 
-GRAPH = {0: (), 1: (0,), 2: (1, 0), 3: (2, 1, 0)}  # degrees 0 to 3: padding and masks of every width
+# Degrees 0 to 9: agents of one degree are stepped in one call; from 8 neighbours on numpy sums pairwise.
+GRAPH = {i: tuple(range(i - 1, -1, -1)) for i in range(10)}
 
 
 def fleet():
@@ -438,15 +439,25 @@ def test_agents_of_other_control_parameters_are_stepped_apart():
     cores[1] = other
     alone = fleet()
     alone[1] = AgentCore(1, [0], ControlParams(iocs=False), [(0, np.array([0.5, 0.5]))], 0)
-    feed_fleet(cores, 0, np.random.default_rng(2))
-    feed_fleet(alone, 0, np.random.default_rng(2))
-    assert step_together([cores[i].lockstep_inputs() for i in GRAPH]) == [alone[i].lockstep_command() for i in GRAPH]
+    default = fleet()  # agent 1 with IOCS: its commands must differ, or this test shows nothing
+    rngs = [np.random.default_rng(2) for _ in range(3)]
+    differs = False
+    for tick in range(10):  # psi is 0 at tick 0: only later ticks tell IOCS on from off
+        for cores_, rng in zip((cores, alone, default), rngs, strict=True):
+            feed_fleet(cores_, tick, rng)
+        commands = step_together([cores[i].lockstep_inputs() for i in GRAPH])
+        assert commands == [alone[i].lockstep_command() for i in GRAPH]
+        differs |= default[1].lockstep_command() != commands[1]
+        for i in GRAPH:
+            if i != 1:
+                default[i].lockstep_command()
+    assert differs
 
 
 def batched_fleet():
-    """The fleet with every agent a member of one batch, fed tick 0."""
+    """The fleet, agents 0-3 members of one batch, fed tick 0."""
     cores, batch = fleet(), StepBatch()
-    for i in GRAPH:
+    for i in range(4):
         batch.join(i)
     feed_fleet(cores, 0, np.random.default_rng(1))
     return cores, batch
@@ -498,8 +509,30 @@ def test_a_waiting_member_whose_next_tick_begins_gets_the_waiting_steps_taken_fi
     assert [(m, c.tick) for m, c in batch.flush()] == [(0, 0)]
     assert cores[0].state is not before and cores[0].stepped_tick == 0
     feed_fleet({0: cores[0]}, 1, rng)
-    assert batch.offer(0, cores[0].lockstep_inputs()) == []  # agent 1 still owes tick 0: it may come late
-    assert batch.waiting
+    # Agent 1 missed tick 0 altogether (free-running: no pose): tick 1 does not wait for it.
+    assert [(m, c.tick) for m, c in batch.offer(0, cores[0].lockstep_inputs())] == [(0, 1)]
+
+
+def test_a_member_without_poses_holds_the_others_back_one_tick_only():
+    """Free-running: agent 1's poses stop after tick 0; agent 0 waits for it in tick 1 (until the node's
+    timer flushes), not in tick 2."""
+    cores = {i: AgentCore(i, [], PARAMS, [(0, np.array([0.5, 0.5]))], 0, lockstep=False) for i in (0, 1)}
+    batch = StepBatch()
+    for i in cores:
+        batch.join(i)
+
+    def offer(i, tick):
+        cores[i].on_pose(i, tick * DT_NS, np.array([0.2 * i + 0.1, 0.3, 0.0]), now_ns=tick * DT_NS)
+        ready, problem = cores[i].free_running_inputs(tick * DT_NS, 250_000_000)
+        assert problem == ''
+        return [(m, c.tick) for m, c in batch.offer(i, ready)]
+
+    assert offer(0, 0) == [] and offer(1, 0) == [(0, 0), (1, 0)]
+    assert offer(0, 1) == []  # agent 1 commanded in tick 0: it may only be late
+    assert [(m, c.tick) for m, c in batch.flush()] == [(0, 1)]
+    assert offer(0, 2) == [(0, 2)]  # agent 1 missed tick 1: not waited for
+    assert offer(1, 3) == []  # back: it waits for agent 0, which commanded in tick 2
+    assert offer(0, 3) == [(1, 3), (0, 3)]
 
 
 def test_free_running_steps_taken_together_equal_steps_taken_one_by_one():

@@ -83,18 +83,19 @@ def desired_differs(a: list[tuple[int, Any]], b: list[tuple[int, Any]]) -> bool:
 class PackedAgents:
     """What the agent nodes of one process share: common topics, the publisher check, the law's steps.
 
-    - A topic that several of them observe (a neighbour's pose or state, or the own pose of one that
-      another observes) is subscribed once, by the first of them, with that QoS, and every message is
-      handed to each in the order they asked: every node still subscribes only to its own and its
-      neighbours' topics and gets exactly the messages a subscription of its own would give, but the
-      process takes one copy, not one per agent.
+    - A topic that several of them observe with the same QoS (a neighbour's pose or state, or in
+      lock-step the own pose of one that another observes) is subscribed once, by the first of them,
+      and every message is handed to each in the order they asked: every node still subscribes only
+      to its own and its neighbours' topics, all of them through one queue of that QoS's depth, and
+      the process takes one copy, not one per agent.
     - The publishers of every input topic are checked in one round a second, one graph query per topic
       (a check per agent cost 32 agents a fifth of their process's main thread).
-    - The law's step of every member is taken in one call once all have their inputs of the tick
-      (:class:`iocs_agent.runtime.StepBatch`; the simulator or camera sends every pose of a tick at
-      once): 32 agents cost about what one does. The others wait for a member at most
-      :attr:`PARTIAL_AFTER` (lock-step: its inputs come late from another process) or half a tick
-      (free-running: its pose was lost or is late); a member late after that is stepped alone.
+    - The law's steps of the members are taken together once all have their inputs of the tick
+      (:func:`iocs_agent.runtime.step_together`, :class:`iocs_agent.runtime.StepBatch`; the simulator
+      or camera sends every pose of a tick at once): 32 agents cost about what one does. The others
+      wait for a member at most :attr:`PARTIAL_AFTER` (lock-step: its inputs come late from another
+      process) or half a tick (free-running: its pose is late), and not at all for one whose pose was
+      lost or that missed the tick before; a member late after that is stepped alone.
 
     A node made without one gets its own (a pack of one: the same code).
     """
@@ -156,6 +157,7 @@ class PackedAgents:
         if self._partial is None:
             self._partial = node.create_timer(wait, self._flush_partial)
             self._partial.cancel()
+            self.steps.clock = node.now_ns  # commands are sent when taken (free-running own-pose prediction)
         self.steps.join(node)
 
     def _flush_partial(self) -> None:
@@ -216,7 +218,7 @@ class AgentNode(Node):
             description="comma-separated full names of the pose topics' only publishers ('': any)"))
         self.declare_parameter('check_publishers', True, ParameterDescriptor(
             description='stop the robot when a node that is not part of the run publishes an input'))
-        self._now_ns = clock_ns(self)
+        self._now_ns = self.now_ns = clock_ns(self)  # [ns], the node's clock
         self.agent_id = int(self.get_parameter('agent_id').value)
         path = str(self.get_parameter('scenario_file').value)
         if not path:
@@ -341,16 +343,18 @@ class AgentNode(Node):
         if self.core is None:
             self._defer(lambda: self._on_pose(agent, data))
             return
+        if agent == self.agent_id:
+            self._pack.flush_steps(self)  # the last tick's step is in the state before this tick's observation
         now = self._now_ns()
         try:
             msg = pose_fields(data)
             if is_lost(msg):
                 if self.mode != 'lockstep':
-                    return  # free-running: a robot without poses stops by staleness
+                    if agent == self.agent_id:  # free-running: a robot without poses stops by staleness
+                        self._pack.skip_step(self, self.core.tick_of(msg.stamp_ns))
+                    return
                 out = self.core.on_lost(agent, msg.stamp_ns)
             else:
-                if agent == self.agent_id:
-                    self._pack.flush_steps(self)  # the last tick's step before this tick's observation
                 out = self.core.on_pose(agent, msg.stamp_ns, msg_to_pose(msg), now_ns=now)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)

@@ -1,15 +1,18 @@
 """What one agent does with the messages it receives, without ROS.
 
 :class:`AgentCore` owns the agent's control-law state and decides when a tick can be computed. The
-node only turns messages into calls of ``on_pose``/``on_state`` and publishes what they return, so
-this logic is tested without a running graph. Ticks are derived from stamps: ``tick = round((stamp -
-goal_stamp) / dt)``, identical in lock-step (sim time) and free-running (wall time) runs.
+node only turns messages into calls of ``on_pose``/``on_state`` and publishes what they return (the
+law's steps of several agents of one process may be taken together: :func:`step_together`,
+:class:`StepBatch`), so this logic is tested without a running graph. Ticks are derived from
+stamps: ``tick = round((stamp - goal_stamp) / dt)``, identical in lock-step (sim time) and
+free-running (wall time) runs.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -179,7 +182,7 @@ class AgentCore:
         self.bounds = bounds or InputBounds()
         self.state: ControllerState | None = None
         self.last_tick = -1  # last observed own tick
-        self.stepped_tick = -1  # last tick a command was computed for
+        self.stepped_tick = -1  # last tick whose command was taken (stepped, or handed out to be stepped, or a stop)
         self._ticks: dict[int, _Tick] = {}
         self._latest_pose: dict[int, tuple[int, FloatArray]] = {}
         self._latest_state: dict[int, tuple[int, FloatArray, float, int]] = {}  # tick, p_hat, psi, received [ns]
@@ -440,14 +443,16 @@ class AgentCore:
         self.stepped_tick = tick  # taken: the step belongs to whoever computes it now
         return StepInputs(self, tick, slot.stamp_ns, slot.own_pose, poses, estimates, psi, slot.nearby, None)
 
-    def _finish(self, inputs: StepInputs, state: ControllerState, v: float, omega: float) -> CommandOut:
-        """Keep the law's new state; the command after the safety stage (free-running: recorded as sent)."""
+    def _finish(self, inputs: StepInputs, state: ControllerState, v: float, omega: float,
+                sent_ns: int | None = None) -> CommandOut:
+        """Keep the law's new state; the command after the safety stage (free-running: recorded as sent
+        at ``sent_ns``, else at the inputs' time)."""
         self.state = state
         self.stepped_tick = max(self.stepped_tick, inputs.tick)
         if self.safety is not None:
             v, omega = self._safe(inputs.own, v, omega, inputs.nearby, inputs.now_ns)
         if not self.lockstep and inputs.now_ns is not None:
-            self._record_command(inputs.now_ns, v, omega)
+            self._record_command(inputs.now_ns if sent_ns is None else sent_ns, v, omega)
         return CommandOut(tick=inputs.tick, stamp_ns=inputs.stamp_ns, linear=float(v), angular=float(omega))
 
     def _safe(self, own: FloatArray, v: float, omega: float, nearby: FloatArray | None,
@@ -567,7 +572,7 @@ class AgentCore:
 
 @dataclass(frozen=True)
 class StepInputs:
-    """One agent's inputs of the law's step of one tick (world frame, SI): see :meth:`AgentCore._step`."""
+    """One agent's inputs of the law's step of one tick (world frame, SI), for :func:`step_together`."""
 
     core: AgentCore
     tick: int
@@ -583,48 +588,50 @@ class StepInputs:
 _STATE_FIELDS = [f.name for f in dataclasses.fields(ControllerState)]
 
 
-def step_together(steps: list[StepInputs]) -> list[CommandOut]:
-    """The law's step of several agents of one tick in one call of :func:`iocs_agent.law.step`.
+def step_together(steps: list[StepInputs], sent_ns: int | None = None) -> list[CommandOut]:
+    """The law's steps of several agents of one tick, in one call of :func:`iocs_agent.law.step` per
+    group of agents with the same number of neighbours and the same control parameters.
 
-    The law broadcasts over leading axes (as in the batch simulator): the agents' states are stacked, the
-    neighbours padded to the largest degree with a mask, and the new states handed back. The results
-    equal one call per agent (masked slots add exact zeros); numpy's cost per call, not per element,
-    is what a tick of a small agent costs, so K agents in one call cost about one. Agents of different
-    control parameters are stepped apart.
+    The law broadcasts over leading axes (as in the batch simulator): a group's states are stacked and
+    the new ones handed back. Every row is the computation of a call for that agent alone, reductions
+    over its neighbours included (no padding: numpy sums 8 or more values pairwise, so padded rows
+    would round differently). numpy's cost per call, not per element, is what a tick of a small agent
+    costs: 32 agents in one call cost about what one does.
+
+    Args:
+        steps: what :meth:`AgentCore.lockstep_inputs` or :meth:`AgentCore.free_running_inputs` gave.
+        sent_ns: free-running: when the commands go out [ns] (kept for the own-pose prediction);
+            None: each step's ``now_ns``.
     """
-    if not steps:
-        return []
-    if len(steps) > 1 and any(s.core.params != steps[0].core.params for s in steps[1:]):
-        return [c for s in steps for c in step_together([s])]
-    for s in steps:
-        assert s.core.state is not None
-    if len(steps) == 1:
-        s = steps[0]
-        core = s.core
-        assert core.state is not None
-        z, eta = relative_measurements(s.own, s.poses)
-        state, v, omega = step(core.params, core.state, z, eta, s.estimates, s.psi,
-                               np.ones(len(s.psi), dtype=bool), core.desired_at(s.tick))
-        return [core._finish(s, state, float(v), float(omega))]
-    degree = max(len(s.psi) for s in steps)
-    count = len(steps)
-    own = np.array([s.own for s in steps])
-    poses = np.repeat(own[:, None, :], degree, axis=1)  # padding: the own pose (masked out)
-    estimates = np.zeros((count, degree, 2))
-    psi = np.zeros((count, degree))
-    mask = np.zeros((count, degree), dtype=bool)
-    for b, s in enumerate(steps):
-        k = len(s.psi)
-        poses[b, :k], estimates[b, :k], psi[b, :k], mask[b, :k] = s.poses, s.estimates, s.psi, True
-    states = [s.core.state for s in steps]
-    stacked = ControllerState(**{name: np.array([getattr(st, name) for st in states]) for name in _STATE_FIELDS})
-    desired = np.array([s.core.desired_at(s.tick) for s in steps])
-    z, eta = relative_measurements(own, poses)
-    new, v, omega = step(steps[0].core.params, stacked, z, eta, estimates, psi, mask, desired)
-    columns = [getattr(new, name) for name in _STATE_FIELDS]
-    v_list, omega_list = v.tolist(), omega.tolist()
-    return [s.core._finish(s, ControllerState(*(c[b].copy() for c in columns)), v_list[b], omega_list[b])
-            for b, s in enumerate(steps)]
+    groups: dict[tuple[int, ControlParams], list[int]] = {}
+    for index, inputs in enumerate(steps):
+        groups.setdefault((len(inputs.psi), inputs.core.params), []).append(index)
+    out: list[CommandOut | None] = [None] * len(steps)
+    for (degree, params), indices in groups.items():
+        group = [steps[i] for i in indices]
+        if len(group) == 1:  # the shapes of one agent: nothing stacked
+            inputs = group[0]
+            state, z, eta = inputs.core.state, *relative_measurements(inputs.own, inputs.poses)
+            estimates, psi, desired = inputs.estimates, inputs.psi, inputs.core.desired_at(inputs.tick)
+        else:
+            state = ControllerState(**{name: np.array([getattr(g.core.state, name) for g in group])
+                                       for name in _STATE_FIELDS})
+            z, eta = relative_measurements(np.array([g.own for g in group]),
+                                           np.array([g.poses for g in group]).reshape(len(group), degree, 3))
+            estimates = np.array([g.estimates for g in group]).reshape(len(group), degree, 2)
+            psi = np.array([g.psi for g in group]).reshape(len(group), degree)
+            desired = np.array([g.core.desired_at(g.tick) for g in group])
+        assert state is not None
+        new, v, omega = step(params, state, z, eta, estimates, psi, np.ones(psi.shape, dtype=bool), desired)
+        if len(group) == 1:
+            out[indices[0]] = group[0].core._finish(group[0], new, float(v), float(omega), sent_ns)
+            continue
+        columns = [getattr(new, name) for name in _STATE_FIELDS]
+        v_list, omega_list = v.tolist(), omega.tolist()
+        for b, (i, g) in enumerate(zip(indices, group, strict=True)):
+            row = ControllerState(*(c[b].copy() for c in columns))
+            out[i] = g.core._finish(g, row, v_list[b], omega_list[b], sent_ns)
+    return [c for c in out if c is not None]
 
 
 class StepBatch:
@@ -633,10 +640,11 @@ class StepBatch:
     :meth:`AgentCore.lockstep_inputs` or :meth:`AgentCore.free_running_inputs` returned. A member that
     commands a stop without the law (free-running, stale inputs) is skipped for that tick (:meth:`skip`)."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], int] | None = None) -> None:
         self.members: list[Any] = []
+        self.clock = clock  # [ns]: when a flush sends its commands (free-running prediction), None: the inputs' time
         self._offered: dict[Any, StepInputs | CommandOut] = {}
-        self._done: dict[Any, int] = {}  # member -> the last tick its command was computed for
+        self._done: dict[Any, int] = {}  # member -> the last tick it commanded (or stopped) in
 
     def join(self, member: Any) -> None:
         self.members.append(member)
@@ -675,11 +683,13 @@ class StepBatch:
         return out + self._complete()
 
     def _complete(self) -> list[tuple[Any, CommandOut]]:
-        """Every member offered, or has its command of the tick offered already (computed without it)."""
+        """Every member offered; or it commanded in this tick already (its step was taken without it), or
+        missed the tick before too (free-running: a robot without poses does not hold the others back
+        more than one tick; lock-step: no member misses a tick)."""
         if not self._offered:
             return []
         tick = max(item.tick for item in self._offered.values())
-        if all(m in self._offered or self._done.get(m, -1) >= tick for m in self.members):
+        if all(m in self._offered or not tick - 1 <= self._done.get(m, -1) < tick for m in self.members):
             return self.flush()
         return []
 
@@ -689,7 +699,8 @@ class StepBatch:
         for m, item in offered.items():
             self._done[m] = item.tick
         pending = [(m, i) for m, i in offered.items() if isinstance(i, StepInputs)]
-        commands = dict(zip([m for m, _ in pending], step_together([i for _, i in pending]), strict=True))
+        sent = None if self.clock is None else self.clock()
+        commands = dict(zip([m for m, _ in pending], step_together([i for _, i in pending], sent), strict=True))
         return [(m, commands[m] if isinstance(i, StepInputs) else i) for m, i in offered.items()]
 
 
