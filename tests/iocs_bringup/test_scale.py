@@ -45,6 +45,17 @@ def test_packed_lockstep_equals_batch(scenario_path, tmp_path, domain_id):
     assert processes_mentioning(result.run_dir) == []
 
 
+def test_packed_free_running_run_converges_and_every_agent_commands(scenario_path, tmp_path, domain_id):
+    """Four agents in one process, free-running: their steps are taken together, each still commands."""
+    result = run(scenario_path, ['run.mode=free'], output_dir=tmp_path, domain_id=domain_id, progress=quiet, pack=4)
+    assert result.reason == 'converged', result
+    assert {k for k in result.cpu_seconds if k.startswith('agent')} == {'agents_0-3'}
+    data = extract_run(read_bag(result.bag_path))
+    commanded = np.isfinite(data.commands).all(axis=-1)
+    assert commanded.any(axis=0).all()  # every agent's commands reached the recorder
+    assert processes_mentioning(result.run_dir) == []
+
+
 def star_overrides(n: int) -> list[str]:
     """``n`` agents on a circle of 200 px around the arena's centre, every follower observing the leader
     (depth 1: converges about as fast as scenario A, whatever ``n``)."""
