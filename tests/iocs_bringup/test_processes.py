@@ -7,9 +7,11 @@ import sys
 import pytest
 
 from iocs_bringup.processes import (
+    Discovery,
     DomainError,
     claim_domain,
     domain_has_participants,
+    participant_environment,
     participant_ports,
     reserve_domain,
     ros_environment,
@@ -123,3 +125,13 @@ def test_a_reserved_domain_takes_one_run_at_a_time():
     with reserve_domain() as reserved:
         child = subprocess.run([sys.executable, '-c', code, str(reserved.domain_id)], capture_output=True, text=True)
         assert child.returncode == 0, child.stdout  # a child may run on the domain its parent reserved
+
+
+def test_a_run_environment_clears_inherited_fast_dds_settings_and_a_participant_takes_what_it_needs(tmp_path):
+    inherited = {'PATH': '/usr/bin', 'ROS_DISCOVERY_SERVER': '10.0.0.1:11811', 'FASTDDS_BUILTIN_TRANSPORTS': 'SHM',
+                 'FASTRTPS_DEFAULT_PROFILES_FILE': '/elsewhere.xml', 'FASTDDS_DEFAULT_PROFILES_FILE': '/elsewhere.xml'}
+    env = Discovery(udp_only=True).environment(7, tmp_path, inherited)
+    assert 'ROS_DISCOVERY_SERVER' not in env and 'FASTRTPS_DEFAULT_PROFILES_FILE' not in env
+    assert env['FASTDDS_BUILTIN_TRANSPORTS'] == 'UDPv4'
+    assert participant_environment(env) == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '7',
+                                            'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}

@@ -45,6 +45,7 @@ from iocs_bringup.processes import (
     Child,
     Discovery,
     node_argv,
+    participant_environment,
     scoped_environment,
     stop_children,
     stop_children_hurried_by,
@@ -195,10 +196,8 @@ class Host:
         """Serve runs; returns the exit code (0 after ``once`` or Ctrl-C, 2 when no run came in time)."""
         opts = self.options
         context = rclpy.Context()
-        keys = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'FASTRTPS_DEFAULT_PROFILES_FILE',
-                'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER', 'FASTDDS_BUILTIN_TRANSPORTS')
         with self.signals:
-            with scoped_environment({k: self.env[k] for k in keys if k in self.env}):
+            with scoped_environment(participant_environment(self.env)):
                 rclpy.init(context=context, domain_id=opts.domain_id,
                            signal_handler_options=SignalHandlerOptions.NO)
             node: _HostNode | None = None

@@ -54,6 +54,7 @@ from iocs_bringup.processes import (
     claim_domain,
     interface_address,
     node_argv,
+    participant_environment,
     scoped_environment,
     stop_children_hurried_by,
 )
@@ -447,9 +448,7 @@ class _Execution:
 
     def _monitor_environment(self) -> dict[str, str]:
         """What this process's own participant (the monitor) needs of the run's environment."""
-        keys = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'FASTRTPS_DEFAULT_PROFILES_FILE',
-                'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER', 'FASTDDS_BUILTIN_TRANSPORTS')
-        env = {k: self.env[k] for k in keys if k in self.env}
+        env = participant_environment(self.env)
         if self.discovery.server:
             env['ROS_SUPER_CLIENT'] = 'TRUE'  # the monitor checks every topic's endpoints, not only its own
         return env

@@ -190,6 +190,17 @@ def claim_domain(domain_id: int | None = None, candidates: Iterable[int] | None 
     return DomainClaim(domain_id, fds, domain_has_participants(domain_id))
 
 
+#: Fast DDS's transport and discovery settings that a run sets for its processes or else clears: the
+#: profile file (under both names Fast DDS reads), the discovery server, the built-in transports.
+FASTDDS_KEYS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER',
+                'FASTDDS_BUILTIN_TRANSPORTS')
+
+
+def participant_environment(env: dict[str, str]) -> dict[str, str]:
+    """What a participant of a run needs of the run's environment ``env``: range, domain, Fast DDS keys."""
+    return {k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', *FASTDDS_KEYS) if k in env}
+
+
 def ros_environment(domain_id: int, discovery_range: str = 'LOCALHOST',
                     base: dict[str, str] | None = None) -> dict[str, str]:
     """The environment of every ROS process of a run (a copy; ``os.environ`` is not changed)."""
@@ -288,8 +299,7 @@ class Discovery:
             ValueError: the interface does not exist or has no IPv4 address.
         """
         env = ros_environment(domain_id, self.effective_range, base)
-        for key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DISCOVERY_SERVER',
-                    'FASTDDS_BUILTIN_TRANSPORTS'):
+        for key in FASTDDS_KEYS:
             env.pop(key, None)
         if self.interface:
             profile = Path(profile_dir) / f'fastdds-{self.interface}.xml'
