@@ -157,7 +157,7 @@ class PackedAgents:
         if self._partial is None:
             self._partial = node.create_timer(wait, self._flush_partial)
             self._partial.cancel()
-            self.steps.clock = node.now_ns  # commands are sent when taken (free-running own-pose prediction)
+            self.steps.clock = clock_ns(node)  # commands are sent when taken (free-running own-pose prediction)
         self.steps.join(node)
 
     def _flush_partial(self) -> None:
@@ -218,7 +218,7 @@ class AgentNode(Node):
             description="comma-separated full names of the pose topics' only publishers ('': any)"))
         self.declare_parameter('check_publishers', True, ParameterDescriptor(
             description='stop the robot when a node that is not part of the run publishes an input'))
-        self._now_ns = self.now_ns = clock_ns(self)  # [ns], the node's clock
+        self._now_ns = clock_ns(self)
         self.agent_id = int(self.get_parameter('agent_id').value)
         path = str(self.get_parameter('scenario_file').value)
         if not path:

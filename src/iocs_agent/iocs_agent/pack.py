@@ -7,9 +7,9 @@ same parameters, found in the params file by its full name ``/agent_<i>/iocs_age
 commands); shared are the process, its DDS participant, its executor (:mod:`iocs_agent.spin`) and
 what :class:`iocs_agent.node.PackedAgents` lists: a topic several of the agents observe is taken
 once, the publisher check runs once a second for all, and the law's steps of a tick are taken in one
-call. One process per agent costs a participant, a Python interpreter (about 66 MB) and an executor
-each; LOCALHOST discovery matches at most 32 participants. Do not pass ``-r __ns:=...``: every agent
-has its own namespace.
+call per group of agents with as many neighbours. One process per agent costs a participant, a
+Python interpreter (about 66 MB) and an executor each; LOCALHOST discovery matches at most 32
+participants. Do not pass ``-r __ns:=...``: every agent has its own namespace.
 
 Arguments (before ``--ros-args``):
     --agents LIST: comma-separated agent ids, or ranges ``A-B`` (inclusive), e.g. ``0-7,12``.

@@ -446,9 +446,8 @@ class AgentCore:
     def _finish(self, inputs: StepInputs, state: ControllerState, v: float, omega: float,
                 sent_ns: int | None = None) -> CommandOut:
         """Keep the law's new state; the command after the safety stage (free-running: recorded as sent
-        at ``sent_ns``, else at the inputs' time)."""
+        at ``sent_ns``, else at the inputs' time). ``stepped_tick`` was set when the inputs were taken."""
         self.state = state
-        self.stepped_tick = max(self.stepped_tick, inputs.tick)
         if self.safety is not None:
             v, omega = self._safe(inputs.own, v, omega, inputs.nearby, inputs.now_ns)
         if not self.lockstep and inputs.now_ns is not None:
@@ -610,22 +609,21 @@ def step_together(steps: list[StepInputs], sent_ns: int | None = None) -> list[C
     for (degree, params), indices in groups.items():
         group = [steps[i] for i in indices]
         if len(group) == 1:  # the shapes of one agent: nothing stacked
-            inputs = group[0]
-            state, z, eta = inputs.core.state, *relative_measurements(inputs.own, inputs.poses)
-            estimates, psi, desired = inputs.estimates, inputs.psi, inputs.core.desired_at(inputs.tick)
-        else:
-            state = ControllerState(**{name: np.array([getattr(g.core.state, name) for g in group])
-                                       for name in _STATE_FIELDS})
-            z, eta = relative_measurements(np.array([g.own for g in group]),
-                                           np.array([g.poses for g in group]).reshape(len(group), degree, 3))
-            estimates = np.array([g.estimates for g in group]).reshape(len(group), degree, 2)
-            psi = np.array([g.psi for g in group]).reshape(len(group), degree)
-            desired = np.array([g.core.desired_at(g.tick) for g in group])
-        assert state is not None
-        new, v, omega = step(params, state, z, eta, estimates, psi, np.ones(psi.shape, dtype=bool), desired)
-        if len(group) == 1:
-            out[indices[0]] = group[0].core._finish(group[0], new, float(v), float(omega), sent_ns)
+            g = group[0]
+            assert g.core.state is not None
+            z, eta = relative_measurements(g.own, g.poses)
+            new, v, omega = step(params, g.core.state, z, eta, g.estimates, g.psi, np.ones(degree, dtype=bool),
+                                 g.core.desired_at(g.tick))
+            out[indices[0]] = g.core._finish(g, new, float(v), float(omega), sent_ns)
             continue
+        state = ControllerState(**{name: np.array([getattr(g.core.state, name) for g in group])
+                                   for name in _STATE_FIELDS})
+        z, eta = relative_measurements(np.array([g.own for g in group]),
+                                       np.array([g.poses for g in group]).reshape(len(group), degree, 3))
+        estimates = np.array([g.estimates for g in group]).reshape(len(group), degree, 2)
+        psi = np.array([g.psi for g in group]).reshape(len(group), degree)
+        desired = np.array([g.core.desired_at(g.tick) for g in group])
+        new, v, omega = step(params, state, z, eta, estimates, psi, np.ones(psi.shape, dtype=bool), desired)
         columns = [getattr(new, name) for name in _STATE_FIELDS]
         v_list, omega_list = v.tolist(), omega.tolist()
         for b, (i, g) in enumerate(zip(indices, group, strict=True)):
