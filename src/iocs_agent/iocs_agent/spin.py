@@ -14,11 +14,11 @@ of :func:`run_node`), else :data:`DEFAULT_EXECUTOR`:
 Measured on this 2-core machine (bench/scale.py): the events executor costs the least CPU per
 message and per node, but it is not the default: the bridge crashed in it (``SystemError: null
 argument to internal routine`` from ``spin_once``, with its I/O thread publishing). The nodes whose
-callbacks all run in the executor's thread (agents, simulator, referee, recorder, nearby) choose it
-(:data:`LEAN_EXECUTOR`): lock-step scenario A then needs 6-8 instead of 13 ms of CPU per tick and
-runs at 190-220 instead of 118 ticks/s (bench/scale.py, one invocation). Nodes with threads of
-their own (bridge, vision, camera, live view, replay, emulated robots) keep
-:data:`DEFAULT_EXECUTOR`. The events executor's faults seen here before (it ignored SIGINT and
+callbacks all run in the executor's thread (agents, simulator, referee, recorder, nearby, and the
+orchestrator's monitor) choose it (:data:`LEAN_EXECUTOR`): lock-step scenario A then needs 6-8
+instead of 13 ms of CPU per tick and runs at 190-220 instead of 118 ticks/s (bench/scale.py, one
+invocation). Nodes with threads of their own (bridge, vision, camera, live view, replay, emulated
+robots) keep :data:`DEFAULT_EXECUTOR`. The events executor's faults seen here before (it ignored SIGINT and
 SIGTERM, and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
 timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
 

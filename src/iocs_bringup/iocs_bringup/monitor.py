@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import is_lost, msg_to_formation, msg_to_pose, stamp_to_ns
+from iocs_agent.conversions import is_lost, msg_to_formation, msg_to_pose, pose_fields, stamp_to_ns
 from iocs_agent.runtime import tick_of_stamp
 from iocs_bringup.tracker import ConvergenceTracker
 from iocs_msgs.msg import FormationGoal
@@ -46,14 +46,16 @@ class MonitorNode(Node):
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS, event_callbacks=events)
         pose_qos = qos.subscriber_qos(mode) if mode == 'lockstep' else qos.publisher_qos(mode)
         pose_qos.depth = 1000
+        # Raw: every pose of every agent comes here; rclpy's message objects cost this process more than
+        # the tracker (bench/scale.py: the orchestrator took a third of a core at N = 64, free-running).
         for i, topic in enumerate(truth):
-            self.create_subscription(PoseStamped, topic, lambda m, i=i: self._on_truth(i, m), pose_qos,
-                                     event_callbacks=events)
+            self.create_subscription(PoseStamped, topic, lambda data, i=i: self._on_truth(i, data), pose_qos,
+                                     event_callbacks=events, raw=True)
         for i in range(n):
             if names.pose_topic(i) != truth[i]:
                 self.create_subscription(PoseStamped, names.pose_topic(i),
-                                         lambda m, i=i: None if is_lost(m) else self._on_input(i),
-                                         qos.subscriber_qos('free'), event_callbacks=events)
+                                         lambda data, i=i: self._on_raw_input(i, data), qos.subscriber_qos('free'),
+                                         event_callbacks=events, raw=True)
         self._inputs_are_truth = all(names.pose_topic(i) == truth[i] for i in range(n))
 
     def _on_goal(self, msg: FormationGoal) -> None:
@@ -72,6 +74,14 @@ class MonitorNode(Node):
         return [i for i in range(self.tracker.formation.num_agents)
                 if now - max(self.last_pose_time.get(i, since), since) > after]
 
+    def _on_raw_input(self, agent: int, data: bytes) -> None:
+        try:
+            lost = is_lost(pose_fields(data))
+        except ValueError:
+            return  # not a pose: nothing arrived for this agent
+        if not lost:
+            self._on_input(agent)
+
     def _on_input(self, agent: int) -> None:
         self.handled += 1
         now = time.monotonic()
@@ -79,7 +89,7 @@ class MonitorNode(Node):
         if self.first_input_time is None:
             self.first_input_time = now
 
-    def _on_truth(self, agent: int, msg: PoseStamped) -> None:
+    def _on_truth(self, agent: int, data: bytes) -> None:
         now = time.monotonic()
         self.last_truth_time = now
         self.received += 1
@@ -89,11 +99,12 @@ class MonitorNode(Node):
         if self.goal_stamp_ns is None:
             return
         try:
+            msg = pose_fields(data)
             pose = msg_to_pose(msg)
         except ValueError as exc:
             self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
             return
-        tick = tick_of_stamp(stamp_to_ns(msg.header.stamp), self.goal_stamp_ns, self.tracker.control.dt)
+        tick = tick_of_stamp(msg.stamp_ns, self.goal_stamp_ns, self.tracker.control.dt)
         if tick < 0:  # taken before the start: a camera that runs before the run does
             return
         if tick > self.tracker.last_start + self.tracker.max_ticks + LATE_TICKS:

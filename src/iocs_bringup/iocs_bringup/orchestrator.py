@@ -43,7 +43,7 @@ from iocs_agent import names
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.runtime import tick_of_stamp
 from iocs_agent.scenario import Scenario, load_scenario, write_resolved
-from iocs_agent.spin import StopSignals, make_executor
+from iocs_agent.spin import LEAN_EXECUTOR, StopSignals, executor_kind, make_executor
 from iocs_agent.units import m_to_px
 from iocs_bringup.discovery import LOOPBACK, SUPER_CLIENT_ROLES, DiscoveryError, DiscoveryServer, start_server
 from iocs_bringup.monitor import MonitorNode
@@ -83,6 +83,7 @@ DEADLOCK_GRACE_SECONDS = 10.0
 STALL_SECONDS = 5.0  # s without a tick (lock-step) or a pose (free-running) before a run is declared stalled
 START_ATTEMPTS = 5  # calls of /iocs/start before giving up (a lossy network may lose one)
 START_ATTEMPT_SECONDS = 3.0
+ORCHESTRATOR_CPU = 'orchestrator'  # RunResult.cpu_seconds' key of this process (with the monitor node)
 MAX_RESTARTS = 5  # restarts of one process in a run (run(restart=True)) before its death ends the run
 
 
@@ -139,7 +140,8 @@ class RunResult:
     final: dict[str, Any] | None = None
     metres_per_pixel: float = 1.0
     run_time: float = 0.0  # s from the start of tick 0 to the end
-    cpu_seconds: dict[str, float] = field(default_factory=dict)  # user + system CPU of each child
+    # user + system CPU [s] of each child, and of this process as 'orchestrator' (its monitor reads every pose)
+    cpu_seconds: dict[str, float] = field(default_factory=dict)
     startup_cpu_seconds: dict[str, float] = field(default_factory=dict)  # the same, until tick 0 was started
     events: list[str] = field(default_factory=list)  # what happened on the way (dead-man stops, warnings)
     stalls: list[int] = field(default_factory=list)
@@ -364,6 +366,7 @@ class _Execution:
         sc = self.scenario
         context = rclpy.Context()
         monitor: MonitorNode | None = None
+        executor: Any = None
         started = time.monotonic()
         reason = 'error: not started'
         ticking = None
@@ -379,7 +382,9 @@ class _Execution:
                 rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
                 monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
             self._publishers = PublisherWatch(monitor)
-            executor = make_executor(context=context)
+            # The lean executor: the monitor takes every pose of every agent (at N = 64, free-running, it cost
+            # this process 0.29 core on rclpy's single-threaded executor, 0.17 on the events executor).
+            executor = make_executor(executor_kind(default=LEAN_EXECUTOR), context=context)
             executor.add_node(monitor)
             self._start_children(startup_timeout)
             self.show(f'{sc.name}: started {len(self.children)} processes ({self.rig.backend}, '
@@ -392,7 +397,8 @@ class _Execution:
             self._wait_for_graph(monitor, executor, startup_timeout)
             self._call_start(monitor, executor)
             ticking = time.monotonic()
-            self.startup_cpu = {child.name: child.cpu_seconds() for _, child in self.children}
+            self.startup_cpu = {**{child.name: child.cpu_seconds() for _, child in self.children},
+                                ORCHESTRATOR_CPU: time.process_time()}
             reason = self._watch(monitor, executor, stop_on_convergence)
         except KeyboardInterrupt:
             reason = 'interrupted'
@@ -401,7 +407,8 @@ class _Execution:
             reason = 'interrupted' if self.signals() else f'error: {exc}'
         finally:
             run_time = time.monotonic() - ticking if ticking is not None else 0.0
-            cpu = {child.name: child.cpu_seconds() for _, child in self.children}
+            cpu = {**{child.name: child.cpu_seconds() for _, child in self.children},
+                   ORCHESTRATOR_CPU: time.process_time()}
             if self.rig.by_role('recorder') and reason in ('converged', 'max_ticks'):
                 # The recorder may be a few messages behind; they are lost once their publishers exit.
                 # (In lock-step the sim holds at its last tick meanwhile.)
@@ -410,6 +417,8 @@ class _Execution:
                                         last=[s.name for s in self.rig.by_role('recorder')]):
                 self._stop_killed_bridges()
             self._forward_child_errors()
+            if executor is not None:
+                executor.shutdown()
             if monitor is not None:
                 monitor.destroy_node()
             rclpy.try_shutdown(context=context)

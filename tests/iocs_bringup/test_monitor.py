@@ -1,0 +1,68 @@
+"""The orchestrator's monitor takes the poses as CDR bytes: true poses feed the tracker, input poses
+mark an agent as heard, and what is not a pose (or a "lost" report) marks nothing."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import spin_until
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.serialization import serialize_message
+
+from iocs_agent import names, qos
+from iocs_agent.conversions import formation_to_msg, lost_pose_msg, pose_to_bytes
+from iocs_agent.formation import Formation, Phase, two_predecessor_graph
+from iocs_agent.law import ControlParams
+from iocs_agent.scenario import Arena
+from iocs_bringup.monitor import MonitorNode
+from iocs_bringup.tracker import ConvergenceTracker
+from iocs_msgs.msg import FormationGoal
+
+DT = 0.02
+DESIRED = np.array([[0.4, 0.5], [0.7, 0.5]])
+TRUTH = [f'/sim/truth/agent_{i}/pose' for i in range(2)]
+
+
+def monitor(context) -> MonitorNode:
+    formation = Formation(2, two_predecessor_graph(2), (Phase(0, DESIRED),))
+    tracker = ConvergenceTracker(formation, ControlParams(dt=DT), 0.015, 100, Arena(1.2, 1.0))
+    return MonitorNode(tracker, 'free', TRUTH, context=context)
+
+
+def test_input_poses_that_are_not_poses_or_say_lost_mark_no_agent_as_heard(context):
+    m = monitor(context)
+    try:
+        m._on_raw_input(0, b'\x00\x01\x00\x00 not a pose')
+        m._on_raw_input(0, bytes(serialize_message(lost_pose_msg(1_000_000))))
+        assert m.last_pose_time == {}
+        m._on_raw_input(0, pose_to_bytes(np.array([0.4, 0.5, 0.0]), 1_000_000))
+        assert list(m.last_pose_time) == [0]
+    finally:
+        m.destroy_node()
+
+
+def test_true_poses_arrive_as_bytes_over_dds_and_complete_the_trackers_ticks(context):
+    m = monitor(context)
+    source = Node('pose_source', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        goal_pub = source.create_publisher(FormationGoal, names.GOAL_TOPIC, qos.GOAL_QOS)
+        pubs = [source.create_publisher(PoseStamped, topic, qos.publisher_qos('free')) for topic in TRUTH]
+        executor.add_node(m)
+        executor.add_node(source)
+        goal_stamp = 5_000_000_000
+        goal_pub.publish(formation_to_msg(m.tracker.formation, DT, goal_stamp))
+        assert spin_until(executor, lambda: m.goal_stamp_ns == goal_stamp and all(
+            p.get_subscription_count() for p in pubs), 120.0)
+        for tick in (3, 4):
+            for i, pub in enumerate(pubs):
+                pub.publish(pose_to_bytes(np.array([*DESIRED[i], 0.0]), goal_stamp + int(tick * DT * 1e9)))
+        pubs[0].publish(b'\x00\x01\x00\x00 not a pose')  # refused (logged), nothing else happens
+        assert spin_until(executor, lambda: m.newest_ticks == {0: 4, 1: 4}, 120.0), m.newest_ticks
+        assert m.tracker.last is not None and m.tracker.last.tick == 4  # both ticks complete, in order
+        assert m.last_pose_time == {}  # the inputs are other topics here (as with a camera)
+    finally:
+        executor.shutdown()
+        source.destroy_node()
+        m.destroy_node()
