@@ -535,6 +535,26 @@ def test_a_member_without_poses_holds_the_others_back_one_tick_only():
     assert offer(0, 3) == [(1, 3), (0, 3)]
 
 
+def test_a_tick_that_every_member_missed_does_not_split_the_next_one():
+    """Free-running, the process late for every pose of tick 1 (its members take tick 2's): tick 2 is
+    still one step of both, not two steps of one (which cost several times the CPU and fell further behind)."""
+    cores = {i: AgentCore(i, [], PARAMS, [(0, np.array([0.5, 0.5]))], 0, lockstep=False) for i in (0, 1)}
+    batch = StepBatch()
+    for i in cores:
+        batch.join(i)
+
+    def offer(i, tick):
+        cores[i].on_pose(i, tick * DT_NS, np.array([0.2 * i + 0.1, 0.3, 0.0]), now_ns=tick * DT_NS)
+        ready, problem = cores[i].free_running_inputs(tick * DT_NS, 250_000_000)
+        assert problem == ''
+        return [(m, c.tick) for m, c in batch.offer(i, ready)]
+
+    assert offer(0, 0) == [] and offer(1, 0) == [(0, 0), (1, 0)]
+    assert offer(0, 2) == []  # agent 1 commanded in the last tick anyone did: it is waited for
+    assert offer(1, 2) == [(0, 2), (1, 2)]
+    assert offer(1, 5) == [] and offer(0, 5) == [(1, 5), (0, 5)]
+
+
 def test_free_running_steps_taken_together_equal_steps_taken_one_by_one():
     """Free-running (own-pose prediction on): the commands, states and the commands kept for the next
     prediction are the same whether the steps are taken alone or together."""

@@ -95,7 +95,8 @@ class PackedAgents:
       or camera sends every pose of a tick at once): 32 agents cost about what one does. The others
       wait for a member at most :attr:`PARTIAL_AFTER` (lock-step: its inputs come late from another
       process) or half a tick (free-running: its pose is late), and not at all for one whose pose was
-      lost or that missed the tick before; a member late after that is stepped alone.
+      lost or that missed the last tick the others commanded in; a member late after that is stepped
+      alone. A tick that the whole process missed (late for every pose of it) does not split the next.
 
     A node made without one gets its own (a pack of one: the same code).
     """

@@ -682,12 +682,18 @@ class StepBatch:
 
     def _complete(self) -> list[tuple[Any, CommandOut]]:
         """Every member offered; or it commanded in this tick already (its step was taken without it), or
-        missed the tick before too (free-running: a robot without poses does not hold the others back
-        more than one tick; lock-step: no member misses a tick)."""
+        missed the last tick in which any member commanded (free-running: a robot without poses does not
+        hold the others back more than one tick; lock-step: no member misses a tick).
+
+        The last tick in which any member commanded, not the tick before: a process late for every pose
+        of a tick (a loaded machine) skips that tick for all its members, and its next tick must still be
+        one step of all of them. (Waiting only for the members of the tick before took the steps one by
+        one from then on, at several times the CPU: the process fell further behind.)"""
         if not self._offered:
             return []
         tick = max(item.tick for item in self._offered.values())
-        if all(m in self._offered or not tick - 1 <= self._done.get(m, -1) < tick for m in self.members):
+        last = max((d for d in self._done.values() if d < tick), default=-1)
+        if all(m in self._offered or not last <= self._done.get(m, -1) < tick for m in self.members):
             return self.flush()
         return []
 
