@@ -4,12 +4,18 @@ import time
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS
+from conftest import SCENARIOS, spin_until
+from geometry_msgs.msg import PoseStamped, Twist
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
 
+from iocs_agent import names, qos
+from iocs_agent.conversions import pose_to_bytes
 from iocs_agent.formation import in_box
 from iocs_agent.node import AgentNode, PackedAgents
 from iocs_agent.scenario import ScenarioError, load_scenario
+from iocs_agent.wire import decode_twist
 from iocs_agent.yamlsafe import dump
 from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
@@ -90,3 +96,56 @@ def test_with_the_safety_stage_an_agent_also_hears_its_own_sensing_only(tmp_path
                           '/agent_3/pose', '/agent_3/proximity', '/formation_goal']
     finally:
         node.destroy_node()
+
+
+def test_a_packed_free_running_agent_whose_own_pose_stops_stops_its_robot(tmp_path, context):
+    """One watchdog timer for the pack (not one per agent) still stops exactly the robot without poses."""
+    sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
+    path = tmp_path / 'scenario.yaml'
+    path.write_text(dump(dict(sc.raw)))
+    pack = PackedAgents()
+    agents = [AgentNode(i, str(path), context=context, pack=pack,
+                        parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1, 2)]
+    referee = RefereeNode(str(path), autostart=True, context=context)
+    source = Node('pose_source', context=context)
+    pose_pubs = {i: source.create_publisher(PoseStamped, names.pose_topic(i), qos.publisher_qos('free'))
+                 for i in (0, 1, 2)}
+    commands: dict[int, list[tuple[float, float]]] = {0: [], 1: [], 2: []}
+    for i in commands:
+        source.create_subscription(Twist, f'/agent_{i}/cmd_vel',
+                                   lambda data, i=i: commands[i].append(decode_twist(data)[::5]),
+                                   qos.command_qos('free'), raw=True)
+    executor = SingleThreadedExecutor(context=context)
+    for node in [*agents, referee, source]:
+        executor.add_node(node)
+    poses = {i: np.array([0.3 + 0.2 * i, 0.4, 0.1 * i]) for i in (0, 1, 2)}
+    clock = source.get_clock()
+    dt = sc.control.dt
+
+    def publish_poses(who):
+        stamp = clock.now().nanoseconds
+        for i in who:
+            pose_pubs[i].publish(pose_to_bytes(poses[i], stamp))
+        end = clock.now().nanoseconds + int(dt * 1e9)
+        while clock.now().nanoseconds < end:
+            executor.spin_once(timeout_sec=dt / 4)
+
+    try:
+        assert sum(len(list(a.timers)) for a in agents) == 2  # the partial flush and the watchdog, for all three
+        assert spin_until(executor, lambda: all(a.core is not None for a in agents) and all(
+            p.get_subscription_count() for p in pose_pubs.values()), 120.0)
+        for _ in range(3000):  # a hang guard, not a time bound: every agent commands a move first
+            publish_poses((0, 1, 2))
+            if all(any(c != (0.0, 0.0) for c in commands[i]) for i in (1, 2)):
+                break
+        assert not agents[2]._stopped
+        for _ in range(3000):
+            publish_poses((0, 1))  # agent 2's camera view is lost
+            if agents[2]._stopped:
+                break
+        assert agents[2]._stopped and commands[2][-1] == (0.0, 0.0)
+        assert not agents[1]._stopped  # the others go on
+    finally:
+        executor.shutdown()
+        for node in [*agents, referee, source]:
+            node.destroy_node()

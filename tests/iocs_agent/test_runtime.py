@@ -555,6 +555,74 @@ def test_a_tick_that_every_member_missed_does_not_split_the_next_one():
     assert offer(1, 5) == [] and offer(0, 5) == [(1, 5), (0, 5)]
 
 
+class _RuleBatch:
+    """StepBatch's rule as written in its docstring, checked in full at every call (the reference)."""
+
+    def __init__(self, members):
+        self.members, self.offered, self.done = list(members), {}, {}
+
+    def flush(self):
+        out, self.offered = list(self.offered.items()), {}
+        for m, item in out:
+            self.done[m] = item.tick
+        return out
+
+    def complete(self):
+        if not self.offered:
+            return []
+        tick = max(item.tick for item in self.offered.values())
+        last = max((d for d in self.done.values() if d < tick), default=-1)
+        if all(m in self.offered or not last <= self.done.get(m, -1) < tick for m in self.members):
+            return self.flush()
+        return []
+
+    def offer(self, m, item):
+        out = self.flush() if m in self.offered else []
+        self.offered[m] = item
+        return out + self.complete()
+
+    def skip(self, m, tick):
+        out = self.flush() if m in self.offered else []
+        self.done[m] = max(self.done.get(m, -1), tick)
+        return out + self.complete()
+
+    def leave(self, m):
+        if m in self.members:
+            self.members.remove(m)
+        self.offered.pop(m, None)
+        self.done.pop(m, None)
+        return self.complete()
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_step_batch_answers_as_its_rule_checked_in_full_at_every_call(seed):
+    """The batch resumes its check where the last offer's stopped: over random offers, stops, late and
+    missed ticks, flushes and leaving members it completes exactly when the full rule says so."""
+    rng = np.random.default_rng(seed)
+    batch, rule = StepBatch(), _RuleBatch(range(8))
+    for m in range(8):
+        batch.join(m)
+    tick, completed = 0, 0
+    for _ in range(3000):
+        action = rng.random()
+        m = int(rng.integers(8))
+        if action < 0.7:
+            item = CommandOut(tick - int(rng.random() < 0.1), 0, 0.0, 0.0)  # now and then a late tick
+            got, want = batch.offer(m, item), rule.offer(m, item)
+        elif action < 0.85:
+            got, want = batch.skip(m, tick), rule.skip(m, tick)
+        elif action < 0.9:
+            got, want = batch.flush(), rule.flush()
+        elif action < 0.905:
+            got, want = batch.leave(m), rule.leave(m)
+        else:
+            tick += int(rng.integers(1, 3))  # the next tick, or one that every member missed
+            continue
+        assert [(k, c.tick) for k, c in got] == [(k, c.tick) for k, c in want]
+        completed += len(got) > 0
+    assert completed > 300  # the sequence did complete ticks, not only wait
+
+
 def test_free_running_steps_taken_together_equal_steps_taken_one_by_one():
     """Free-running (own-pose prediction on): the commands, states and the commands kept for the next
     prediction are the same whether the steps are taken alone or together."""

@@ -111,6 +111,7 @@ class PackedAgents:
         self.steps = StepBatch()
         self._partial: Any = None  # the timer that ends a member's wait for the others
         self._partial_running = False
+        self._watched: list[AgentNode] = []
 
     def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
                   qos_profile: Any) -> None:
@@ -152,6 +153,17 @@ class PackedAgents:
                     if strangers:
                         on_stranger(f'unexpected publisher {strangers[0]} on {topic}')
                         break
+
+    def watch_own_poses(self, node: AgentNode, period: float) -> None:
+        """Free-running: run ``node``'s :meth:`AgentNode.watchdog` every ``period`` [s], on one timer for the
+        process (a timer per agent cost 64 timer callbacks a tick at N = 64)."""
+        if not self._watched:
+            node.create_timer(period, self._watchdogs)
+        self._watched.append(node)
+
+    def _watchdogs(self) -> None:
+        for node in self._watched:
+            node.watchdog()
 
     def join_steps(self, node: AgentNode, wait: float) -> None:
         """An agent whose law steps are taken with the others'; they wait for it at most ``wait`` [s]."""
@@ -277,7 +289,7 @@ class AgentNode(Node):
             self._retry.cancel()
             self._pack.join_steps(self, PackedAgents.PARTIAL_AFTER)
         else:
-            self.create_timer(self.scenario.control.dt, self._watchdog)
+            self._pack.watch_own_poses(self, self.scenario.control.dt)
             self._pack.join_steps(self, 0.5 * self.scenario.control.dt)
         self.get_logger().info(
             f'agent {self.agent_id} ({self.mode}) observes {self.neighbours or "nobody (leader)"}')
@@ -464,8 +476,8 @@ class AgentNode(Node):
 
     # -- free-running ------------------------------------------------------------------------
 
-    def _watchdog(self) -> None:
-        """Stop the robot when the own pose stops arriving."""
+    def watchdog(self) -> None:
+        """Stop the robot when the own pose stops arriving (free-running: the pack calls it every tick)."""
         if self.core is None or self._stopped:
             return
         latest = self.core.latest_pose_stamp(self.agent_id)

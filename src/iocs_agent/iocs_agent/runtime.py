@@ -643,9 +643,14 @@ class StepBatch:
         self.clock = clock  # [ns]: when a flush sends its commands (free-running prediction), None: the inputs' time
         self._offered: dict[Any, StepInputs | CommandOut] = {}
         self._done: dict[Any, int] = {}  # member -> the last tick it commanded (or stopped) in
+        self._newest = -1  # the newest tick offered
+        # (tick, the last tick before it anyone commanded in, members already found not waited for): the
+        # check of one offer goes on from where the last one stopped (32 offers a tick, not 32 x 32 checks)
+        self._scan: tuple[int, int, int] | None = None
 
     def join(self, member: Any) -> None:
         self.members.append(member)
+        self._scan = None
 
     def leave(self, member: Any) -> list[tuple[Any, CommandOut]]:
         """A member that commands no more (stopped for good); returns what its leaving completes."""
@@ -653,6 +658,8 @@ class StepBatch:
             self.members.remove(member)
         self._offered.pop(member, None)
         self._done.pop(member, None)
+        self._newest = max((item.tick for item in self._offered.values()), default=-1)
+        self._scan = None
         return self._complete()
 
     def has_offered(self, member: Any) -> bool:
@@ -672,12 +679,14 @@ class StepBatch:
         if member in self._offered:
             out = self.flush()
         self._offered[member] = item
+        self._newest = max(self._newest, item.tick)
         return out + self._complete()
 
     def skip(self, member: Any, tick: int) -> list[tuple[Any, CommandOut]]:
         """``member`` has no step of ``tick`` (it stopped the robot); returns what that completes."""
         out = self.flush() if member in self._offered else []
         self._done[member] = max(self._done.get(member, -1), tick)
+        self._scan = None
         return out + self._complete()
 
     def _complete(self) -> list[tuple[Any, CommandOut]]:
@@ -691,15 +700,22 @@ class StepBatch:
         one from then on, at several times the CPU: the process fell further behind.)"""
         if not self._offered:
             return []
-        tick = max(item.tick for item in self._offered.values())
-        last = max((d for d in self._done.values() if d < tick), default=-1)
-        if all(m in self._offered or not last <= self._done.get(m, -1) < tick for m in self.members):
-            return self.flush()
-        return []
+        tick = self._newest
+        if self._scan is not None and self._scan[0] == tick:
+            _, last, start = self._scan
+        else:
+            last, start = max((d for d in self._done.values() if d < tick), default=-1), 0
+        for index in range(start, len(self.members)):
+            m = self.members[index]
+            if m not in self._offered and last <= self._done.get(m, -1) < tick:
+                self._scan = (tick, last, index)
+                return []
+        return self.flush()
 
     def flush(self) -> list[tuple[Any, CommandOut]]:
         """Compute what was offered now, whether or not every member has."""
         offered, self._offered = self._offered, {}
+        self._newest, self._scan = -1, None
         for m, item in offered.items():
             self._done[m] = item.tick
         pending = [(m, i) for m, i in offered.items() if isinstance(i, StepInputs)]
