@@ -143,7 +143,8 @@ def test_a_packed_free_running_agent_whose_own_pose_stops_stops_its_robot(tmp_pa
             publish_poses((0, 1))  # agent 2's camera view is lost
             if agents[2]._stopped:
                 break
-        assert agents[2]._stopped and commands[2][-1] == (0.0, 0.0)
+        assert agents[2]._stopped
+        assert spin_until(executor, lambda: commands[2][-1] == (0.0, 0.0), 120.0)  # the stop reaches the robot
         assert not agents[1]._stopped  # the others go on
     finally:
         executor.shutdown()

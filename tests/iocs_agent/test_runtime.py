@@ -615,6 +615,12 @@ def test_step_batch_answers_as_its_rule_checked_in_full_at_every_call(seed):
             got, want = batch.flush(), rule.flush()
         elif action < 0.905:
             got, want = batch.leave(m), rule.leave(m)
+        elif action < 0.91:
+            if m in rule.members:
+                continue
+            batch.join(m)  # a member that left comes back (e.g. restarted)
+            rule.members.append(m)
+            got = want = []
         else:
             tick += int(rng.integers(1, 3))  # the next tick, or one that every member missed
             continue

@@ -4,9 +4,9 @@ mark an agent as heard, and what is not a pose (or a "lost" report) marks nothin
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from conftest import spin_until
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 
@@ -15,6 +15,7 @@ from iocs_agent.conversions import formation_to_msg, lost_pose_msg, pose_to_byte
 from iocs_agent.formation import Formation, Phase, two_predecessor_graph
 from iocs_agent.law import ControlParams
 from iocs_agent.scenario import Arena
+from iocs_agent.spin import make_executor
 from iocs_bringup.monitor import MonitorNode
 from iocs_bringup.tracker import ConvergenceTracker
 from iocs_msgs.msg import FormationGoal
@@ -24,10 +25,10 @@ DESIRED = np.array([[0.4, 0.5], [0.7, 0.5]])
 TRUTH = [f'/sim/truth/agent_{i}/pose' for i in range(2)]
 
 
-def monitor(context) -> MonitorNode:
+def monitor(context, truth=TRUTH) -> MonitorNode:
     formation = Formation(2, two_predecessor_graph(2), (Phase(0, DESIRED),))
     tracker = ConvergenceTracker(formation, ControlParams(dt=DT), 0.015, 100, Arena(1.2, 1.0))
-    return MonitorNode(tracker, 'free', TRUTH, context=context)
+    return MonitorNode(tracker, 'free', truth, context=context)
 
 
 def test_input_poses_that_are_not_poses_or_say_lost_mark_no_agent_as_heard(context):
@@ -42,10 +43,27 @@ def test_input_poses_that_are_not_poses_or_say_lost_mark_no_agent_as_heard(conte
         m.destroy_node()
 
 
-def test_true_poses_arrive_as_bytes_over_dds_and_complete_the_trackers_ticks(context):
+def test_where_the_truth_is_the_cameras_poses_a_lost_report_is_no_pose_heard(context):
+    """A vision rig: the truth topics are the agents' pose topics; a robot the camera reports lost must
+    stay unheard, or the orchestrator never says it left the camera's view."""
+    m = monitor(context, truth=[names.pose_topic(i) for i in range(2)])
+    try:
+        m._on_truth(1, bytes(serialize_message(lost_pose_msg(1_000_000))))
+        assert m.last_pose_time == {} and m.received == 1  # the camera is alive, robot 1 unseen
+        m._on_truth(1, b'\x00\x01\x00\x00 not a pose')
+        assert m.received == 1
+        m._on_truth(1, pose_to_bytes(np.array([0.7, 0.5, 0.0]), 1_000_000))
+        assert list(m.last_pose_time) == [1] and m.received == 2
+    finally:
+        m.destroy_node()
+
+
+@pytest.mark.parametrize('kind', ['events', 'single'])
+def test_true_poses_arrive_as_bytes_over_dds_and_complete_the_trackers_ticks(context, kind):
+    """On the orchestrator's executor (events) and on rclpy's default one."""
     m = monitor(context)
     source = Node('pose_source', context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(kind, context=context)
     try:
         goal_pub = source.create_publisher(FormationGoal, names.GOAL_TOPIC, qos.GOAL_QOS)
         pubs = [source.create_publisher(PoseStamped, topic, qos.publisher_qos('free')) for topic in TRUTH]

@@ -156,7 +156,8 @@ class PackedAgents:
 
     def watch_own_poses(self, node: AgentNode, period: float) -> None:
         """Free-running: run ``node``'s :meth:`AgentNode.watchdog` every ``period`` [s], on one timer for the
-        process (a timer per agent cost 64 timer callbacks a tick at N = 64)."""
+        process (a timer per agent cost 64 timer callbacks a tick at N = 64). The members of a pack run one
+        scenario: the first member's period is the pack's."""
         if not self._watched:
             node.create_timer(period, self._watchdogs)
         self._watched.append(node)

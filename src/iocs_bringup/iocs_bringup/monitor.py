@@ -35,8 +35,8 @@ class MonitorNode(Node):
         self.goal_stamp_ns: int | None = None
         self.last_pose_time: dict[int, float] = {}  # agent -> time.monotonic() of its last input pose
         self.last_truth_time: float | None = None
-        self.received = 0  # true poses handled so far
-        self.handled = 0  # callbacks run so far (any topic)
+        self.received = 0  # true poses (or lost reports) taken so far
+        self.handled = 0  # callbacks run so far (any topic, whatever they took)
         self.newest_ticks: dict[int, int] = {}  # agent -> the latest tick of its true poses taken
         self.first_input_time: float | None = None  # when the pose source was first heard
         truth = list(truth_topics) if truth_topics is not None else [names.pose_topic(i) for i in range(n)]
@@ -75,6 +75,7 @@ class MonitorNode(Node):
                 if now - max(self.last_pose_time.get(i, since), since) > after]
 
     def _on_raw_input(self, agent: int, data: bytes) -> None:
+        self.handled += 1
         try:
             lost = is_lost(pose_fields(data))
         except ValueError:
@@ -83,23 +84,27 @@ class MonitorNode(Node):
             self._on_input(agent)
 
     def _on_input(self, agent: int) -> None:
-        self.handled += 1
         now = time.monotonic()
         self.last_pose_time[agent] = now
         if self.first_input_time is None:
             self.first_input_time = now
 
     def _on_truth(self, agent: int, data: bytes) -> None:
-        now = time.monotonic()
-        self.last_truth_time = now
-        self.received += 1
         self.handled += 1
+        try:
+            msg = pose_fields(data)
+        except ValueError as exc:
+            self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
+            return
+        self.last_truth_time = time.monotonic()
+        self.received += 1
+        if is_lost(msg):  # the camera did not see the robot (a vision rig's truth is its pose topics)
+            return
         if self._inputs_are_truth:
             self._on_input(agent)
         if self.goal_stamp_ns is None:
             return
         try:
-            msg = pose_fields(data)
             pose = msg_to_pose(msg)
         except ValueError as exc:
             self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)

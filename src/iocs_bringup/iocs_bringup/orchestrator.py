@@ -93,10 +93,12 @@ def spin_some(executor: Any, monitor: MonitorNode, timeout: float, budget: float
     to ``budget`` s. (``spin_once`` runs one: a loop that does more between two calls, such as the graph
     checks, fell seconds behind the poses at start-up on a loaded machine, and the run was taken for stalled.)
 
-    Every call passes the same ``timeout``: rclpy keeps the ready entities of one wait only while the
-    arguments stay the same, else it waits again and serves the first ready subscription (agent 0's) first;
-    alternating timeouts starved the other agents' poses (at N = 64 the monitor had agent 0's up to tick
-    1266 and the others' up to about 490). ``stop()`` ends it early (a signal)."""
+    Every call passes the same ``timeout``: rclpy's ``SingleThreadedExecutor`` (``IOCS_EXECUTOR=single``;
+    the events executor serves its queue in order of arrival) keeps the ready entities of one wait
+    only while the arguments stay the same, else it waits again and serves the first ready
+    subscription (agent 0's) first; alternating timeouts starved the other agents' poses (at N = 64
+    the monitor had agent 0's up to tick 1266 and the others' up to about 490). ``stop()`` ends it
+    early (a signal)."""
     end = time.monotonic() + budget
     executor.spin_once(timeout_sec=timeout)
     while time.monotonic() < end and not stop():
@@ -140,7 +142,8 @@ class RunResult:
     final: dict[str, Any] | None = None
     metres_per_pixel: float = 1.0
     run_time: float = 0.0  # s from the start of tick 0 to the end
-    # user + system CPU [s] of each child, and of this process as 'orchestrator' (its monitor reads every pose)
+    # user + system CPU [s] of each child, and of this process since the run began as 'orchestrator' (its
+    # monitor reads every pose)
     cpu_seconds: dict[str, float] = field(default_factory=dict)
     startup_cpu_seconds: dict[str, float] = field(default_factory=dict)  # the same, until tick 0 was started
     events: list[str] = field(default_factory=list)  # what happened on the way (dead-man stops, warnings)
@@ -367,7 +370,7 @@ class _Execution:
         context = rclpy.Context()
         monitor: MonitorNode | None = None
         executor: Any = None
-        started = time.monotonic()
+        started, own_cpu = time.monotonic(), time.process_time()
         reason = 'error: not started'
         ticking = None
         self.signals.__enter__()
@@ -398,7 +401,7 @@ class _Execution:
             self._call_start(monitor, executor)
             ticking = time.monotonic()
             self.startup_cpu = {**{child.name: child.cpu_seconds() for _, child in self.children},
-                                ORCHESTRATOR_CPU: time.process_time()}
+                                ORCHESTRATOR_CPU: time.process_time() - own_cpu}
             reason = self._watch(monitor, executor, stop_on_convergence)
         except KeyboardInterrupt:
             reason = 'interrupted'
@@ -408,7 +411,7 @@ class _Execution:
         finally:
             run_time = time.monotonic() - ticking if ticking is not None else 0.0
             cpu = {**{child.name: child.cpu_seconds() for _, child in self.children},
-                   ORCHESTRATOR_CPU: time.process_time()}
+                   ORCHESTRATOR_CPU: time.process_time() - own_cpu}
             if self.rig.by_role('recorder') and reason in ('converged', 'max_ticks'):
                 # The recorder may be a few messages behind; they are lost once their publishers exit.
                 # (In lock-step the sim holds at its last tick meanwhile.)
@@ -417,14 +420,16 @@ class _Execution:
                                         last=[s.name for s in self.rig.by_role('recorder')]):
                 self._stop_killed_bridges()
             self._forward_child_errors()
-            if executor is not None:
-                executor.shutdown()
-            if monitor is not None:
-                monitor.destroy_node()
-            rclpy.try_shutdown(context=context)
-            if self.discovery_server is not None:
-                self.discovery_server.stop()
-            self.signals.__exit__()
+            try:
+                if executor is not None:
+                    executor.shutdown()
+            finally:
+                if monitor is not None:
+                    monitor.destroy_node()
+                rclpy.try_shutdown(context=context)
+                if self.discovery_server is not None:
+                    self.discovery_server.stop()
+                self.signals.__exit__()
         t = self.tracker
         return RunResult(
             scenario=sc.name, mode=sc.run.mode, reason=reason,
