@@ -1,4 +1,5 @@
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -513,20 +514,27 @@ def test_a_waiting_member_whose_next_tick_begins_gets_the_waiting_steps_taken_fi
     assert [(m, c.tick) for m, c in batch.offer(0, cores[0].lockstep_inputs())] == [(0, 1)]
 
 
-def test_a_member_without_poses_holds_the_others_back_one_tick_only():
-    """Free-running: agent 1's poses stop after tick 0; agent 0 waits for it in tick 1 (until the node's
-    timer flushes), not in tick 2."""
+def free_running_pair() -> tuple[StepBatch, Callable[[int, int], list[tuple[int, int]]]]:
+    """Two free-running leaders in one batch, and ``offer(agent, tick)``: its pose of ``tick`` taken and its
+    inputs offered; returns ``(member, tick)`` of the commands that completes."""
     cores = {i: AgentCore(i, [], PARAMS, [(0, np.array([0.5, 0.5]))], 0, lockstep=False) for i in (0, 1)}
     batch = StepBatch()
     for i in cores:
         batch.join(i)
 
-    def offer(i, tick):
+    def offer(i: int, tick: int) -> list[tuple[int, int]]:
         cores[i].on_pose(i, tick * DT_NS, np.array([0.2 * i + 0.1, 0.3, 0.0]), now_ns=tick * DT_NS)
         ready, problem = cores[i].free_running_inputs(tick * DT_NS, 250_000_000)
         assert problem == ''
         return [(m, c.tick) for m, c in batch.offer(i, ready)]
 
+    return batch, offer
+
+
+def test_a_member_without_poses_holds_the_others_back_one_tick_only():
+    """Free-running: agent 1's poses stop after tick 0; agent 0 waits for it in tick 1 (until the node's
+    timer flushes), not in tick 2."""
+    batch, offer = free_running_pair()
     assert offer(0, 0) == [] and offer(1, 0) == [(0, 0), (1, 0)]
     assert offer(0, 1) == []  # agent 1 commanded in tick 0: it may only be late
     assert [(m, c.tick) for m, c in batch.flush()] == [(0, 1)]
@@ -538,17 +546,7 @@ def test_a_member_without_poses_holds_the_others_back_one_tick_only():
 def test_a_tick_that_every_member_missed_does_not_split_the_next_one():
     """Free-running, the process late for every pose of tick 1 (its members take tick 2's): tick 2 is
     still one step of both, not two steps of one (which cost several times the CPU and fell further behind)."""
-    cores = {i: AgentCore(i, [], PARAMS, [(0, np.array([0.5, 0.5]))], 0, lockstep=False) for i in (0, 1)}
-    batch = StepBatch()
-    for i in cores:
-        batch.join(i)
-
-    def offer(i, tick):
-        cores[i].on_pose(i, tick * DT_NS, np.array([0.2 * i + 0.1, 0.3, 0.0]), now_ns=tick * DT_NS)
-        ready, problem = cores[i].free_running_inputs(tick * DT_NS, 250_000_000)
-        assert problem == ''
-        return [(m, c.tick) for m, c in batch.offer(i, ready)]
-
+    _, offer = free_running_pair()
     assert offer(0, 0) == [] and offer(1, 0) == [(0, 0), (1, 0)]
     assert offer(0, 2) == []  # agent 1 commanded in the last tick anyone did: it is waited for
     assert offer(1, 2) == [(0, 2), (1, 2)]
