@@ -109,8 +109,7 @@ class PackedAgents:
         self._watch: PublisherWatch | None = None
         self._expected: list[tuple[dict[str, set[str]], Callable[[str], None]]] = []
         self.steps = StepBatch()
-        self._partial: Any = None  # the timer that ends a member's wait for the others
-        self._partial_running = False
+        self._partial: Any = None  # the timer that ends a member's wait for the others (cancelled while none waits)
         self._watched: list[AgentNode] = []
 
     def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
@@ -188,8 +187,7 @@ class PackedAgents:
     def offer_step(self, node: AgentNode, item: StepInputs | CommandOut) -> None:
         """A member's inputs (or stop) of its tick; every member's command is published once all offered."""
         self._deliver(self.steps.offer(node, item))
-        if self.steps.waiting and not self._partial_running:
-            self._partial_running = True
+        if self.steps.waiting and self._partial.is_canceled():
             self._partial.reset()
 
     def flush_steps(self, node: AgentNode) -> None:
@@ -198,8 +196,7 @@ class PackedAgents:
             self._deliver(self.steps.flush())
 
     def _deliver(self, commands: list[tuple[AgentNode, CommandOut]]) -> None:
-        if self._partial_running and not self.steps.waiting:
-            self._partial_running = False
+        if not self.steps.waiting and not self._partial.is_canceled():
             self._partial.cancel()
         for node, command in commands:
             node.command_ready(command)
