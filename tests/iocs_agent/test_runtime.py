@@ -7,7 +7,17 @@ from conftest import SCENARIOS
 
 from iocs_agent.kinematics import integrate_unicycle
 from iocs_agent.law import ControlParams
-from iocs_agent.runtime import AgentCore, CommandOut, InputBounds, InputError, NeighbourPolicy, StepBatch, step_together
+from iocs_agent.runtime import (
+    HISTORY,
+    AgentCore,
+    CommandOut,
+    InputBounds,
+    InputError,
+    NeighbourPolicy,
+    PairHistory,
+    StepBatch,
+    step_together,
+)
 from iocs_agent.safety import SafetyParams
 from iocs_agent.scenario import Arena
 
@@ -179,6 +189,30 @@ def test_a_state_is_paired_with_the_neighbours_pose_of_its_own_stamp():
     assert latest.policy.pairing == 'latest'
     with pytest.raises(ValueError, match='pairing'):
         NeighbourPolicy('newest')
+
+
+def test_the_pair_history_keeps_the_newest_of_each_and_their_newest_common_stamp_in_any_arrival_order():
+    rng = np.random.default_rng(5)
+    history, poses, states = PairHistory(), {}, {}
+
+    def add(which: str, stamp: int) -> None:
+        mine = poses if which == 'pose' else states
+        (history.add_pose if which == 'pose' else history.add_state)(stamp, stamp)
+        mine[stamp] = stamp
+        while len(mine) > HISTORY:  # the rule checked in full: forget the oldest stamp
+            del mine[min(mine)]
+        assert history.poses == poses and history.states == states
+        assert list(history.poses) == sorted(poses) and list(history.states) == sorted(states)
+        assert history.paired == max(poses.keys() & states.keys(), default=None)
+
+    for tick in range(2000):
+        for which in sorted(('pose', 'state'), key=lambda _: rng.random()):
+            if rng.random() < 0.8:  # else lost
+                add(which, tick - int(rng.integers(1, 2 * HISTORY)) if rng.random() < 0.1 else tick)  # late, repeat
+    assert history.paired is not None
+    for tick in range(2000, 2000 + HISTORY):  # states stop: the last pair is forgotten with its pose
+        add('pose', tick)
+    assert history.paired is None
 
 
 def test_an_old_pair_is_held_while_the_neighbour_talks_and_a_silent_neighbour_stops_the_robot():

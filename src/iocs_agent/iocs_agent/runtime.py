@@ -194,8 +194,7 @@ class AgentCore:
         self.escapes = 0  # escapes begun by the safety stage's liveness rule
         self._escape = EscapeState.start()
         self.policy = policy or NeighbourPolicy()
-        self._pose_history: dict[int, dict[int, FloatArray]] = {j: {} for j in self.neighbours}  # stamp -> pose
-        self._state_history: dict[int, dict[int, tuple[FloatArray, float]]] = {j: {} for j in self.neighbours}
+        self._history = {j: PairHistory() for j in self.neighbours}  # free-running: poses and states by stamp
         self._sent: list[tuple[int, float, float]] = []  # free-running: (sent [ns], v, omega) of own commands
         self._own_used: FloatArray | None = None  # the own pose the last observe used (predicted or not)
 
@@ -272,7 +271,7 @@ class AgentCore:
         if agent != self.agent_id:
             self._latest_pose[agent] = (stamp_ns, pose)
             if not self.lockstep:
-                _keep(self._pose_history[agent], stamp_ns, pose)
+                self._history[agent].add_pose(stamp_ns, pose)
             if tick > self.stepped_tick:
                 self._slot(tick).poses[agent] = pose
             return None
@@ -376,7 +375,7 @@ class AgentCore:
         self._latest_state[agent] = (tick, position_estimate, float(psi), -1 if now_ns is None else now_ns)
         if not self.lockstep:
             stamp = self.goal_stamp_ns + int(round(tick * self.params.dt * 1e9)) if stamp_ns is None else stamp_ns
-            _keep(self._state_history[agent], stamp, (position_estimate, float(psi)))
+            self._history[agent].add_state(stamp, (position_estimate, float(psi)))
         if tick > self.stepped_tick:
             self._slot(tick).states[agent] = (position_estimate, float(psi))
 
@@ -535,12 +534,12 @@ class AgentCore:
     def consistent_pair(self, agent: int) -> tuple[int, FloatArray, FloatArray, float] | None:
         """The newest ``(stamp [ns], pose, position estimate, psi)`` of a neighbour whose pose and state of
         that stamp both arrived (free-running), or None."""
-        poses, states = self._pose_history[agent], self._state_history[agent]
-        common = poses.keys() & states.keys()
-        if not common:
+        history = self._history[agent]
+        stamp = history.paired
+        if stamp is None:
             return None
-        stamp = max(common)
-        return stamp, poses[stamp], states[stamp][0], states[stamp][1]
+        estimate, psi = history.states[stamp]
+        return stamp, history.poses[stamp], estimate, psi
 
     def _consistent_inputs(self, now_ns: int, max_age_ns: int, stamp_ns: int, pose: FloatArray,
                            nearby: FloatArray | None) -> tuple[StepInputs | None, str]:
@@ -548,8 +547,8 @@ class AgentCore:
         for j in self.neighbours:
             pair = self.consistent_pair(j)
             if pair is None:
-                lacking = [f'{what} of agent {j}' for what, history in (('pose', self._pose_history[j]),
-                                                                           ('state', self._state_history[j]))
+                lacking = [f'{what} of agent {j}' for what, history in (('pose', self._history[j].poses),
+                                                                           ('state', self._history[j].states))
                            if not history]
                 missing.append(' and '.join(lacking) or f'pose and state of agent {j} of one tick')
             elif now_ns - self._latest_state[j][3] > max_age_ns:
@@ -724,8 +723,34 @@ class StepBatch:
         return [(m, commands[m] if isinstance(i, StepInputs) else i) for m, i in offered.items()]
 
 
-def _keep(history: dict[int, Any], stamp_ns: int, value: Any) -> None:
-    """Add to a per-neighbour history by stamp, forgetting the oldest beyond :data:`HISTORY`."""
-    history[stamp_ns] = value
-    while len(history) > HISTORY:
-        del history[min(history)]
+class PairHistory:
+    """A free-running neighbour's poses and states by stamp [ns], the newest :data:`HISTORY` of each, and
+    the newest stamp of which both arrived (``paired``, kept as they come: no search per tick)."""
+
+    def __init__(self) -> None:
+        self.poses: dict[int, FloatArray] = {}
+        self.states: dict[int, tuple[FloatArray, float]] = {}
+        self.paired: int | None = None
+
+    def add_pose(self, stamp_ns: int, pose: FloatArray) -> None:
+        self._add(self.poses, self.states, stamp_ns, pose)
+
+    def add_state(self, stamp_ns: int, state: tuple[FloatArray, float]) -> None:
+        self._add(self.states, self.poses, stamp_ns, state)
+
+    def _add(self, mine: dict[int, Any], other: dict[int, Any], stamp_ns: int, value: Any) -> None:
+        # Kept in stamp order (messages of one topic come in order; a rare late one re-sorts), so that the
+        # oldest is the first, not the minimum of 64 at every message.
+        late = bool(mine) and stamp_ns < next(reversed(mine))
+        mine[stamp_ns] = value
+        if late:
+            ordered = sorted(mine.items())
+            mine.clear()
+            mine.update(ordered)
+        if stamp_ns in other and (self.paired is None or stamp_ns > self.paired):
+            self.paired = stamp_ns
+        if len(mine) > HISTORY:
+            oldest = next(iter(mine))
+            del mine[oldest]
+            if oldest == self.paired:
+                self.paired = max(mine.keys() & other.keys(), default=None)
