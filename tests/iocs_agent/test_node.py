@@ -11,11 +11,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import pose_to_bytes
+from iocs_agent.conversions import formation_to_msg, pose_to_bytes
 from iocs_agent.formation import in_box
 from iocs_agent.node import AgentNode, PackedAgents
 from iocs_agent.scenario import ScenarioError, load_scenario
-from iocs_agent.wire import decode_twist
+from iocs_agent.wire import decode_agent_state, decode_twist
 from iocs_agent.yamlsafe import dump
 from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
@@ -150,3 +150,50 @@ def test_a_packed_free_running_agent_whose_own_pose_stops_stops_its_robot(tmp_pa
         executor.shutdown()
         for node in [*agents, referee, source]:
             node.destroy_node()
+
+
+def test_a_packed_agent_whose_next_own_pose_comes_before_the_others_is_stepped_before_it_observes_again(
+        tmp_path, context):
+    """The own pose of the next tick while this tick's observation still waits for another member: this tick is
+    observed and stepped first (a command of every tick, in order), then the next one is taken; a member's step
+    has its packed neighbour's state of the same tick, handed over in-process. Handlers are
+    called directly, the timers never run: what is under test is the order, not the wait."""
+    sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
+    path = tmp_path / 'scenario.yaml'
+    path.write_text(dump(dict(sc.raw)))
+    pack = PackedAgents()
+    agents = [AgentNode(i, str(path), context=context, pack=pack,
+                        parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1)]
+    assert agents[1].neighbours == [0]
+    commands: dict[int, list[int]] = {0: [], 1: []}
+    states: dict[int, list[int]] = {0: [], 1: []}
+    try:
+        for a in agents:  # agent 1 hears 0's state from the pack only (handed over in-process, as DDS would)
+            a.state_pub.publish = lambda data, i=a.agent_id: states[i].append(decode_agent_state(data).tick)
+            a.cmd_pub.publish = lambda data, a=a: commands[a.agent_id].append(a.core.stepped_tick)
+        dt_ns = int(sc.control.dt * 1e9)
+        t0 = agents[0].get_clock().now().nanoseconds - 10 * dt_ns
+        goal = formation_to_msg(sc.formation, sc.control.dt, t0)
+        for a in agents:
+            a._on_goal(goal)
+
+        def pose(i, tick):
+            data = pose_to_bytes(np.array([0.3 + 0.2 * i, 0.4, 0.3]), t0 + tick * dt_ns)
+            if i == 0:
+                agents[1]._on_pose(0, data)
+            agents[i]._on_pose(i, data)
+
+        for tick in (1, 2):
+            pose(0, tick)
+            pose(1, tick)
+            assert not agents[1]._stopped  # a command of the law: 0's state of the tick was there for the step
+        assert commands == {0: [1, 2], 1: [1, 2]} and states == {0: [1, 2], 1: [1, 2]}
+        pose(0, 3)  # agent 1's pose of tick 3 is late: agent 0's observation waits for it
+        assert states[0] == [1, 2]
+        pose(0, 4)  # ... still late: agent 0's tick 3 is observed and stepped before tick 4 is taken, and agent 1,
+        # which missed tick 3, does not hold tick 4 back (one command per tick, none a stop for 'no new own pose')
+        assert states[0] == [1, 2, 3, 4] and commands[0] == [1, 2, 3, 4]
+        assert states[1] == [1, 2] and commands[1] == [1, 2]
+    finally:
+        for a in agents:
+            a.destroy_node()

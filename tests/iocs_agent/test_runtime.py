@@ -6,7 +6,7 @@ import pytest
 from conftest import SCENARIOS
 
 from iocs_agent.kinematics import integrate_unicycle
-from iocs_agent.law import ControlParams
+from iocs_agent.law import ControlParams, Strategy
 from iocs_agent.runtime import (
     HISTORY,
     AgentCore,
@@ -14,8 +14,10 @@ from iocs_agent.runtime import (
     InputBounds,
     InputError,
     NeighbourPolicy,
+    ObserveBatch,
     PairHistory,
     StepBatch,
+    observe_together,
     step_together,
 )
 from iocs_agent.safety import SafetyParams
@@ -270,13 +272,14 @@ def test_own_pose_prediction_carries_the_pose_by_the_commands_sent_and_is_off_fo
 def test_the_published_psi_is_as_of_the_pose_of_its_stamp():
     c = free_core(agent=0, neighbours=())
     for tick in (0, 1):
-        c.on_pose(0, tick * DT_NS, np.array([0.5, 0.5, 0.0]), now_ns=tick * DT_NS)
+        c.on_pose(0, tick * DT_NS, np.array([0.5, 0.5, 0.8]), now_ns=tick * DT_NS)
         command, _ = c.free_running_command(tick * DT_NS, 250_000_000)
-    assert abs(command.angular) > 0 or abs(command.linear) > 0
-    predicted = c.predict_own_pose(2 * DT_NS, np.array([0.5, 0.5, 0.2]), 2 * DT_NS + 80_000_000)
-    late = c.on_pose(0, 2 * DT_NS, np.array([0.5, 0.5, 0.2]), now_ns=2 * DT_NS + 80_000_000)
+    assert abs(command.angular) > 1.0  # turning: the prediction changes the heading
+    predicted = c.predict_own_pose(2 * DT_NS, np.array([0.5, 0.5, 1.0]), 2 * DT_NS + 80_000_000)
+    assert abs(predicted[2] - 1.0) > 0.05
+    late = c.on_pose(0, 2 * DT_NS, np.array([0.5, 0.5, 1.0]), now_ns=2 * DT_NS + 80_000_000)
     assert c.state.psi == pytest.approx(predicted[2])  # the leader's psi is its (predicted) heading
-    assert late.psi == pytest.approx(0.2)  # what it tells the neighbours goes with its pose of that stamp
+    assert late.psi == pytest.approx(1.0)  # what it tells the neighbours goes with its pose of that stamp
 
 
 def test_in_the_network_model_loss_and_delay_break_the_old_agent_and_not_the_new_one():
@@ -688,3 +691,66 @@ def test_free_running_steps_taken_together_equal_steps_taken_one_by_one():
         for i in GRAPH:
             assert alone[i]._sent == together[i]._sent
             assert np.array_equal(alone[i].state.position_estimate, together[i].state.position_estimate)
+
+
+# -- the own poses of several agents observed together (packed free-running agents) ------------------
+
+NID = ControlParams(strategy=Strategy.NID)
+
+
+def free_fleet():
+    """Free-running agents of GRAPH, agents 3 and 6 with other control parameters (observed apart)."""
+    return {i: AgentCore(i, list(nbrs), NID if i in (3, 6) else PARAMS, [(0, np.array([0.2 + 0.1 * i, 0.5]))], 0,
+                         lockstep=False, bounds=ARENA) for i, nbrs in GRAPH.items()}
+
+
+def same_states(a, b):
+    return a.keys() == b.keys() and all(
+        a[i].tick == b[i].tick and a[i].stamp_ns == b[i].stamp_ns and a[i].psi == b[i].psi
+        and all(np.array_equal(getattr(a[i], f), getattr(b[i], f))
+                for f in ('position_estimate', 'intermediate_point', 'held_target')) for i in a)
+
+
+def test_own_poses_observed_together_equal_poses_observed_one_by_one_with_the_prediction():
+    alone, together = free_fleet(), free_fleet()
+    rng = np.random.default_rng(8)
+    predicted = 0
+    published = {}
+    for tick in range(1, 40):
+        stamp = tick * DT_NS
+        now = stamp + int(rng.integers(0, 3 * DT_NS))  # late poses: the prediction carries them up to 5 ticks
+        poses = {i: np.array([*rng.uniform(0.2, 1.0, 2), rng.uniform(-3, 3)]) for i in GRAPH}
+        for cores in (alone, together):
+            for c in cores.values():
+                for j in c.neighbours:
+                    c.on_pose(j, stamp, poses[j], now_ns=now)
+                    if j in published:
+                        c.on_state(j, tick - 1, published[j].position_estimate, published[j].psi, now_ns=now,
+                                   stamp_ns=stamp - DT_NS)
+        one_by_one = {i: alone[i].on_pose(i, stamp, poses[i], now_ns=now) for i in GRAPH}
+        inputs = {i: together[i].own_pose_inputs(stamp, poses[i], now_ns=now) for i in GRAPH}
+        assert together[4].free_running_inputs(now, 250_000_000) == (None, 'no new own pose')  # not observed yet
+        assert together[4].own_pose_inputs(stamp, poses[4], now_ns=now) is None  # a repeat
+        batched = dict(zip(GRAPH, observe_together(list(inputs.values())), strict=True))
+        assert same_states(batched, one_by_one), tick
+        predicted += any(not np.array_equal(alone[i]._own_used, poses[i]) for i in GRAPH)
+        for i in GRAPH:
+            a, b = alone[i].state, together[i].state
+            assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__), (tick, i)
+            assert alone[i].free_running_command(now, 250_000_000) == together[i].free_running_command(now, 250_000_000)
+        published = one_by_one
+    assert predicted > 10  # the prediction was at work, or this shows less than it says
+
+
+def test_an_observation_batch_waits_for_every_member_and_hands_back_each_state():
+    cores = free_fleet()
+    batch = ObserveBatch()
+    for i in (0, 1, 2):
+        batch.join(i)
+    poses = {i: np.array([0.3 + 0.1 * i, 0.5, 0.2 * i]) for i in (0, 1, 2)}
+    assert batch.offer(0, cores[0].own_pose_inputs(DT_NS, poses[0])) == []
+    assert batch.offer(2, cores[2].own_pose_inputs(DT_NS, poses[2])) == []
+    assert cores[0].state is None  # not observed before the last member's pose
+    out = dict(batch.offer(1, cores[1].own_pose_inputs(DT_NS, poses[1])))
+    assert sorted(out) == [0, 1, 2] and all(out[i].tick == 1 and cores[i].last_tick == 1 for i in out)
+    assert np.array_equal(cores[0].state.position_estimate, poses[0][:2])  # the leader's first pose

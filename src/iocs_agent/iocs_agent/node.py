@@ -58,6 +58,9 @@ from iocs_agent.runtime import (
     InputBounds,
     InputError,
     NeighbourPolicy,
+    ObserveBatch,
+    ObserveInputs,
+    StateOut,
     StepBatch,
     StepInputs,
 )
@@ -81,7 +84,8 @@ def desired_differs(a: list[tuple[int, Any]], b: list[tuple[int, Any]]) -> bool:
 
 
 class PackedAgents:
-    """What the agent nodes of one process share: common topics, the publisher check, the law's steps.
+    """What the agent nodes of one process share: common topics, the publisher check, the law's steps
+    (and, free-running, the observations of their own poses).
 
     - A topic that several of them observe with the same QoS (a neighbour's pose or state, or in
       lock-step the own pose of one that another observes) is subscribed once, by the first of them,
@@ -97,6 +101,12 @@ class PackedAgents:
       process) or half a tick (free-running: its pose is late), and not at all for one whose pose was
       lost or that missed the last tick the others commanded in; a member late after that is stepped
       alone. A tick that the whole process missed (late for every pose of it) does not split the next.
+    - Free-running, the members' own poses of a tick are observed together too
+      (:func:`iocs_agent.runtime.observe_together`, :class:`iocs_agent.runtime.ObserveBatch`, the same
+      rule and wait), then every member's state is published and handed at once to the members that
+      observe it (:meth:`publish_state`), then the steps are offered. An observation was a third of a
+      member's Python; free-running N = 64 in two packs of 32 went from 0.62 to 0.43-0.47 core per pack
+      and from 65-74 % to 97-99 % of agent-ticks (bench/scale.py, alternated with the code before).
 
     A node made without one gets its own (a pack of one: the same code).
     """
@@ -106,9 +116,12 @@ class PackedAgents:
 
     def __init__(self) -> None:
         self._handlers: dict[tuple[str, tuple[Any, ...]], list[Callable[[bytes], None]]] = {}
+        self._by_topic: dict[str, list[tuple[str, tuple[Any, ...]]]] = {}
+        self._handed: dict[tuple[str, tuple[Any, ...]], bytes] = {}  # the last message handed over in-process
         self._watch: PublisherWatch | None = None
         self._expected: list[tuple[dict[str, set[str]], Callable[[str], None]]] = []
         self.steps = StepBatch()
+        self.observations = ObserveBatch()  # free-running: the members' own poses
         self._partial: Any = None  # the timer that ends a member's wait for the others (cancelled while none waits)
         self._watched: list[AgentNode] = []
 
@@ -121,13 +134,28 @@ class PackedAgents:
             handlers.append(handler)
             return
         handlers = self._handlers[key] = [handler]
+        self._by_topic.setdefault(topic, []).append(key)
 
         def hand_out(data: bytes) -> None:
+            if self._handed.get(key) == data:  # the DDS copy of a state a member handed over itself
+                del self._handed[key]
+                return
             for each in handlers:
                 each(data)
 
         node.create_subscription(msg_type, topic, hand_out, qos_profile,
                                  event_callbacks=qos.no_sub_events(), raw=True)
+
+    def publish_state(self, node: AgentNode, data: bytes) -> None:
+        """Publish ``node``'s state, and hand it at once to the members that observe it (free-running), as
+        if it had come back from DDS; the copy that does come back is then dropped. A member's step can then
+        use its packed neighbours' states of this tick, as it could when each own pose was a callback of
+        its own (the state of a member handled earlier in the burst often came back before the next one)."""
+        node.state_pub.publish(data)
+        for key in self._by_topic.get(names.state_topic(node.agent_id), ()):
+            self._handed[key] = data
+            for each in self._handlers[key]:
+                each(data)
 
     @property
     def subscriptions(self) -> int:
@@ -165,41 +193,73 @@ class PackedAgents:
         for node in self._watched:
             node.watchdog()
 
-    def join_steps(self, node: AgentNode, wait: float) -> None:
-        """An agent whose law steps are taken with the others'; they wait for it at most ``wait`` [s]."""
+    def join_steps(self, node: AgentNode, wait: float, observe: bool = False) -> None:
+        """An agent whose law steps (and with ``observe`` its own poses' observations) are taken with the
+        others'; they wait for it at most ``wait`` [s] from the first offer."""
         if self._partial is None:
             self._partial = node.create_timer(wait, self._flush_partial)
             self._partial.cancel()
             self.steps.clock = clock_ns(node)  # commands are sent when taken (free-running own-pose prediction)
         self.steps.join(node)
+        if observe:
+            self.observations.join(node)
 
     def _flush_partial(self) -> None:
+        self._deliver_states(self.observations.flush())
         self._deliver(self.steps.flush())
+
+    def offer_observation(self, node: AgentNode, item: ObserveInputs) -> None:
+        """A member's own pose of its tick; observed with the others' once all offered (then each member's
+        :meth:`AgentNode.observed`)."""
+        self._deliver_states(self.observations.offer(node, item))
+        self._arm()
 
     def skip_step(self, node: AgentNode, tick: int) -> None:
         """A member that stopped its robot instead of stepping in ``tick``."""
         self._deliver(self.steps.skip(node, tick))
 
+    def skip_observation(self, node: AgentNode, tick: int) -> None:
+        """A member without an own pose of ``tick`` (lost)."""
+        self._deliver_states(self.observations.skip(node, tick))
+
     def leave_steps(self, node: AgentNode) -> None:
         """A member that commands no more."""
+        self._deliver_states(self.observations.leave(node))
         self._deliver(self.steps.leave(node))
 
     def offer_step(self, node: AgentNode, item: StepInputs | CommandOut) -> None:
         """A member's inputs (or stop) of its tick; every member's command is published once all offered."""
         self._deliver(self.steps.offer(node, item))
-        if self.steps.waiting and self._partial.is_canceled():
-            self._partial.reset()
+        self._arm()
 
-    def flush_steps(self, node: AgentNode) -> None:
-        """Take the waiting steps now if ``node`` is one of them (its next tick is about to begin)."""
+    def begin_tick(self, node: AgentNode) -> None:
+        """``node``'s next own pose is about to be taken: what of it still waits for the others (its last
+        observation, then its last step) is computed now, so that the last tick's step is in the state
+        before the next observation."""
+        if self.observations.has_offered(node):
+            self._deliver_states(self.observations.flush())
         if self.steps.has_offered(node):
             self._deliver(self.steps.flush())
 
+    def _arm(self) -> None:
+        if (self.steps.waiting or self.observations.waiting) and self._partial.is_canceled():
+            self._partial.reset()
+
+    def _deliver_states(self, states: list[tuple[AgentNode, StateOut]]) -> None:
+        for node, state in states:  # every state first, so that each step has its packed neighbours' of the tick
+            node.observed(state)
+        for node, _ in states:
+            node.step_observed()
+        self._disarm()
+
     def _deliver(self, commands: list[tuple[AgentNode, CommandOut]]) -> None:
-        if not self.steps.waiting and not self._partial.is_canceled():
-            self._partial.cancel()
+        self._disarm()
         for node, command in commands:
             node.command_ready(command)
+
+    def _disarm(self) -> None:
+        if not (self.steps.waiting or self.observations.waiting) and not self._partial.is_canceled():
+            self._partial.cancel()
 
 
 class AgentNode(Node):
@@ -288,7 +348,7 @@ class AgentNode(Node):
             self._pack.join_steps(self, PackedAgents.PARTIAL_AFTER)
         else:
             self._pack.watch_own_poses(self, self.scenario.control.dt)
-            self._pack.join_steps(self, 0.5 * self.scenario.control.dt)
+            self._pack.join_steps(self, 0.5 * self.scenario.control.dt, observe=True)
         self.get_logger().info(
             f'agent {self.agent_id} ({self.mode}) observes {self.neighbours or "nobody (leader)"}')
 
@@ -355,33 +415,53 @@ class AgentNode(Node):
             self._defer(lambda: self._on_pose(agent, data))
             return
         if agent == self.agent_id:
-            self._pack.flush_steps(self)  # the last tick's step is in the state before this tick's observation
+            self._pack.begin_tick(self)
         now = self._now_ns()
+        free_own = self.mode != 'lockstep' and agent == self.agent_id
+        inputs: ObserveInputs | None = None
         try:
             msg = pose_fields(data)
             if is_lost(msg):
+                if free_own:  # free-running: a robot without poses stops by staleness
+                    tick = self.core.tick_of(msg.stamp_ns)
+                    self._pack.skip_observation(self, tick)
+                    self._pack.skip_step(self, tick)
                 if self.mode != 'lockstep':
-                    if agent == self.agent_id:  # free-running: a robot without poses stops by staleness
-                        self._pack.skip_step(self, self.core.tick_of(msg.stamp_ns))
                     return
                 out = self.core.on_lost(agent, msg.stamp_ns)
+            elif free_own:  # observed with the other members' own poses of the tick (PackedAgents)
+                inputs = self.core.own_pose_inputs(msg.stamp_ns, msg_to_pose(msg), now_ns=now)
             else:
                 out = self.core.on_pose(agent, msg.stamp_ns, msg_to_pose(msg), now_ns=now)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
             return
+        if free_own:
+            if inputs is not None:
+                self._pack.offer_observation(self, inputs)
+            return
         if out is not None:
             self.state_pub.publish(state_to_bytes(self.agent_id, out))
         if self.mode == 'lockstep':
             self._try_lockstep()
-        elif out is not None:
-            ready, problem = self.core.free_running_inputs(now, self.stale_after_ns)
-            if ready is None:
-                self._report_escapes()
-                self._stop(problem)
-                self._pack.skip_step(self, out.tick)
-            else:
-                self._pack.offer_step(self, ready)
+
+    def observed(self, out: StateOut) -> None:
+        """Free-running: the own pose of this tick is observed (with the other members'); publish the state."""
+        if not self.intruder:
+            self._pack.publish_state(self, state_to_bytes(self.agent_id, out))
+
+    def step_observed(self) -> None:
+        """Free-running, after :meth:`observed`: offer the step of the tick (or stop on missing inputs)."""
+        if self.intruder:
+            return
+        assert self.core is not None
+        ready, problem = self.core.free_running_inputs(self._now_ns(), self.stale_after_ns)
+        if ready is None:
+            self._report_escapes()
+            self._stop(problem)
+            self._pack.skip_step(self, self.core.stepped_tick)
+        else:
+            self._pack.offer_step(self, ready)
 
     def _on_nearby(self, data: bytes) -> None:
         if self.intruder:

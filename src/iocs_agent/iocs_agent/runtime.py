@@ -2,10 +2,11 @@
 
 :class:`AgentCore` owns the agent's control-law state and decides when a tick can be computed. The
 node only turns messages into calls of ``on_pose``/``on_state`` and publishes what they return (the
-law's steps of several agents of one process may be taken together: :func:`step_together`,
-:class:`StepBatch`), so this logic is tested without a running graph. Ticks are derived from
-stamps: ``tick = round((stamp - goal_stamp) / dt)``, identical in lock-step (sim time) and
-free-running (wall time) runs.
+law's steps and own-pose observations of several agents of one process may be taken together:
+:func:`step_together`, :func:`observe_together`, :class:`StepBatch`, :class:`ObserveBatch`), so this
+logic is tested without a running graph. Ticks are derived from stamps:
+``tick = round((stamp - goal_stamp) / dt)``, identical in lock-step (sim time) and free-running (wall
+time) runs.
 """
 
 from __future__ import annotations
@@ -197,6 +198,7 @@ class AgentCore:
         self._history = {j: PairHistory() for j in self.neighbours}  # free-running: poses and states by stamp
         self._sent: list[tuple[int, float, float]] = []  # free-running: (sent [ns], v, omega) of own commands
         self._own_used: FloatArray | None = None  # the own pose the last observe used (predicted or not)
+        self._unobserved = False  # an own pose was taken (own_pose_inputs) and is not observed yet
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -262,12 +264,7 @@ class AgentCore:
         state is returned for publishing; neighbour poses are kept for their tick. ``now_ns`` is the
         agent's clock (free-running), against which stamps from the future are refused.
         """
-        self._check_agent(agent)
-        pose = np.asarray(pose, dtype=float)
-        self._check_finite(pose, f'pose of agent {agent}')
-        self._check_position(pose, f'pose of agent {agent}')
-        tick = self.tick_of(stamp_ns)
-        self._check_tick(tick, stamp_ns, now_ns, f'pose of agent {agent}')
+        tick, pose = self._checked_pose(agent, stamp_ns, pose, now_ns)
         if agent != self.agent_id:
             self._latest_pose[agent] = (stamp_ns, pose)
             if not self.lockstep:
@@ -275,21 +272,53 @@ class AgentCore:
             if tick > self.stepped_tick:
                 self._slot(tick).poses[agent] = pose
             return None
+        inputs = self._own_pose_inputs(tick, stamp_ns, pose, now_ns)
+        return None if inputs is None else observe_together([inputs])[0]
+
+    def own_pose_inputs(self, stamp_ns: int, pose: FloatArray, now_ns: int | None = None) -> ObserveInputs | None:
+        """:meth:`on_pose` of the own pose up to the observation, which is left to the caller (alone or with
+        other agents', :func:`observe_together`); None for a repeat. Until it is observed the agent takes
+        no other own pose and has no command to compute."""
+        tick, pose = self._checked_pose(self.agent_id, stamp_ns, pose, now_ns)
+        return self._own_pose_inputs(tick, stamp_ns, pose, now_ns)
+
+    def _checked_pose(self, agent: int, stamp_ns: int, pose: FloatArray, now_ns: int | None) -> tuple[int, FloatArray]:
+        self._check_agent(agent)
+        pose = np.asarray(pose, dtype=float)
+        self._check_finite(pose, f'pose of agent {agent}')
+        self._check_position(pose, f'pose of agent {agent}')
+        tick = self.tick_of(stamp_ns)
+        self._check_tick(tick, stamp_ns, now_ns, f'pose of agent {agent}')
+        return tick, pose
+
+    def _own_pose_inputs(self, tick: int, stamp_ns: int, pose: FloatArray, now_ns: int | None) -> ObserveInputs | None:
         if tick <= self.last_tick:
             return None  # a repeat (e.g. a late-joining transient-local copy)
         if self.lockstep and tick != self.last_tick + 1:
             raise InputError(f'own pose of tick {tick} after tick {self.last_tick}: lock-step ticks come one by one')
-        self._latest_pose[agent] = (stamp_ns, pose)
+        self._latest_pose[self.agent_id] = (stamp_ns, pose)
         slot = self._slot(tick)
         slot.own_pose, slot.stamp_ns = pose, stamp_ns
-        if self.lockstep or not self.policy.predict_own or now_ns is None or self.state is None:
-            return self._observe(tick, stamp_ns, pose)
-        predicted = self.predict_own_pose(stamp_ns, pose, now_ns)
-        out = self._observe(tick, stamp_ns, predicted)
-        if not self.params.iocs:
+        self.last_tick = tick  # taken: the observation belongs to whoever computes it now
+        self._unobserved = True
+        return ObserveInputs(self, tick, stamp_ns, pose, now_ns)
+
+    def _observation(self, inputs: ObserveInputs) -> tuple[FloatArray, bool]:
+        """The pose the law observes, and whether it was predicted (free-running, ``predict_own``)."""
+        if self.lockstep or not self.policy.predict_own or inputs.now_ns is None or self.state is None:
+            return inputs.pose, False
+        return self.predict_own_pose(inputs.stamp_ns, inputs.pose, inputs.now_ns), True
+
+    def _observed(self, inputs: ObserveInputs, state: ControllerState, used: FloatArray, predicted: bool) -> StateOut:
+        """Keep the state after observing ``used`` (the pose of ``inputs``, or its prediction); the state to publish."""
+        self.state = state
+        self._own_used = used
+        self._unobserved = False
+        out = self._state_out(inputs.tick, inputs.stamp_ns)
+        if not predicted or not self.params.iocs:
             return out
         # Neighbours pair this state with the pose of its stamp: psi as of that pose.
-        return dataclasses.replace(out, psi=float(wrap_angle(out.psi - (predicted[2] - pose[2]))))
+        return dataclasses.replace(out, psi=float(wrap_angle(out.psi - (used[2] - inputs.pose[2]))))
 
     def predict_own_pose(self, stamp_ns: int, pose: FloatArray, now_ns: int) -> FloatArray:
         """The own pose when a command sent at ``now_ns`` reaches the robot (see ``NeighbourPolicy.predict_own``)."""
@@ -382,15 +411,6 @@ class AgentCore:
     def _slot(self, tick: int) -> _Tick:
         return self._ticks.setdefault(tick, _Tick())
 
-    def _observe(self, tick: int, stamp_ns: int, pose: FloatArray) -> StateOut:
-        if self.state is None:
-            self.state = initial_state(self.params, pose, self.agent_id == 0)
-        else:
-            self.state = observe(self.params, self.state, pose)
-        self.last_tick = tick
-        self._own_used = pose
-        return self._state_out(tick, stamp_ns)
-
     def _state_out(self, tick: int, stamp_ns: int) -> StateOut:
         s = self.state
         assert s is not None
@@ -417,7 +437,7 @@ class AgentCore:
         law's step is still to be taken, alone or with other agents' (:func:`step_together`).
         """
         tick = self.last_tick
-        if tick < 0 or tick <= self.stepped_tick:
+        if tick < 0 or tick <= self.stepped_tick or self._unobserved:
             return None
         slot = self._ticks.get(tick)
         if slot is None or (slot.own_pose is None and not slot.own_lost):
@@ -494,7 +514,7 @@ class AgentCore:
         """:meth:`free_running_command` up to the law's step, which is left to the caller (alone or with
         other agents', :func:`step_together`); a stop is recorded here."""
         own = self._latest_pose.get(self.agent_id)
-        if own is None or self.last_tick <= self.stepped_tick:
+        if own is None or self.last_tick <= self.stepped_tick or self._unobserved:
             return None, 'no new own pose'
         ready, problem = self._free_running_inputs(now_ns, max_age_ns, own[0])
         if ready is None:
@@ -569,6 +589,17 @@ class AgentCore:
 
 
 @dataclass(frozen=True)
+class ObserveInputs:
+    """One agent's own pose of one tick, to observe (world frame, SI), for :func:`observe_together`."""
+
+    core: AgentCore
+    tick: int
+    stamp_ns: int
+    pose: FloatArray  # (3,) as measured
+    now_ns: int | None  # when it arrived (free-running), for the own-pose prediction
+
+
+@dataclass(frozen=True)
 class StepInputs:
     """One agent's inputs of the law's step of one tick (world frame, SI), for :func:`step_together`."""
 
@@ -631,16 +662,53 @@ def step_together(steps: list[StepInputs], sent_ns: int | None = None) -> list[C
     return [c for c in out if c is not None]
 
 
-class StepBatch:
-    """The law steps of the agents of one process, taken together once every member has its inputs of the
-    tick (:func:`step_together`): members are keys (the agent nodes), items what
-    :meth:`AgentCore.lockstep_inputs` or :meth:`AgentCore.free_running_inputs` returned. A member that
-    commands a stop without the law (free-running, stale inputs) is skipped for that tick (:meth:`skip`)."""
+def observe_together(items: list[ObserveInputs]) -> list[StateOut]:
+    """The observations of the own poses of several agents (odometry, psi; :func:`iocs_agent.law.observe`,
+    or :func:`iocs_agent.law.initial_state` at an agent's first pose), in one call per group of agents
+    with the same control parameters; returns each one's state to publish, in order.
 
-    def __init__(self, clock: Callable[[], int] | None = None) -> None:
+    Row for row the computation of a call for that agent alone (the law has no reduction here).
+
+    Args:
+        items: what :meth:`AgentCore.own_pose_inputs` gave. Free-running, the own pose is predicted from its
+            arrival (``now_ns``), as when it is observed at once: a wait for the other agents' poses is
+            processing, not the command's path (taken as long as the pose's, ``NeighbourPolicy.predict_own``).
+    """
+    groups: dict[tuple[ControlParams, bool], list[int]] = {}
+    used: list[tuple[FloatArray, bool]] = []
+    for index, inputs in enumerate(items):
+        used.append(inputs.core._observation(inputs))
+        groups.setdefault((inputs.core.params, inputs.core.state is None), []).append(index)
+    out: list[StateOut | None] = [None] * len(items)
+    for (params, first), indices in groups.items():
+        cores = [items[i].core for i in indices]
+        if len(indices) == 1:  # the shapes of one agent: nothing stacked
+            core, pose = cores[0], used[indices[0]][0]
+            state = initial_state(params, pose, core.agent_id == 0) if first else observe(params, core.state, pose)
+            out[indices[0]] = core._observed(items[indices[0]], state, *used[indices[0]])
+            continue
+        poses = np.array([used[i][0] for i in indices])
+        if first:
+            states = initial_state(params, poses, np.array([c.agent_id == 0 for c in cores]))
+        else:
+            states = observe(params, ControllerState(**{name: np.array([getattr(c.state, name) for c in cores])
+                                                        for name in _STATE_FIELDS}), poses)
+        columns = [getattr(states, name) for name in _STATE_FIELDS]
+        for b, (i, core) in enumerate(zip(indices, cores, strict=True)):
+            row = ControllerState(*(c[b].copy() for c in columns))
+            out[i] = core._observed(items[i], row, *used[i])
+    return [s for s in out if s is not None]
+
+
+class TickBatch:
+    """What the agents of one process compute together once every member has offered its item of the tick:
+    members are keys (the agent nodes), items have a ``tick``; a subclass computes them (:meth:`_compute`).
+    A member without an item of a tick (a stop, a lost pose) is skipped for that tick (:meth:`skip`).
+    "Commanded" below: offered or skipped."""
+
+    def __init__(self) -> None:
         self.members: list[Any] = []
-        self.clock = clock  # [ns]: when a flush sends its commands (free-running prediction), None: the inputs' time
-        self._offered: dict[Any, StepInputs | CommandOut] = {}
+        self._offered: dict[Any, Any] = {}
         self._done: dict[Any, int] = {}  # member -> the last tick it commanded (or stopped) in
         self._newest = -1  # the newest tick offered
         # (tick, the last tick before it anyone commanded in, members already found not waited for): the
@@ -651,7 +719,7 @@ class StepBatch:
         self.members.append(member)
         self._scan = None
 
-    def leave(self, member: Any) -> list[tuple[Any, CommandOut]]:
+    def leave(self, member: Any) -> list[tuple[Any, Any]]:
         """A member that commands no more (stopped for good); returns what its leaving completes."""
         if member in self.members:
             self.members.remove(member)
@@ -669,27 +737,27 @@ class StepBatch:
         """Some members offered and wait for the others."""
         return bool(self._offered)
 
-    def offer(self, member: Any, item: StepInputs | CommandOut) -> list[tuple[Any, CommandOut]]:
-        """A member's inputs (or final stop) of its tick; returns every member's command once all offered.
+    def offer(self, member: Any, item: Any) -> list[tuple[Any, Any]]:
+        """A member's item of its tick; returns every member's result once all offered.
 
         A member offering a newer tick while the others still wait first gets the waiting ones computed
         (a member is never held back by more than one tick of the others)."""
-        out: list[tuple[Any, CommandOut]] = []
+        out: list[tuple[Any, Any]] = []
         if member in self._offered:
             out = self.flush()
         self._offered[member] = item
         self._newest = max(self._newest, item.tick)
         return out + self._complete()
 
-    def skip(self, member: Any, tick: int) -> list[tuple[Any, CommandOut]]:
-        """``member`` has no step of ``tick`` (it stopped the robot); returns what that completes."""
+    def skip(self, member: Any, tick: int) -> list[tuple[Any, Any]]:
+        """``member`` has no item of ``tick`` (e.g. it stopped the robot); returns what that completes."""
         out = self.flush() if member in self._offered else []
         self._done[member] = max(self._done.get(member, -1), tick)
         self._scan = None
         return out + self._complete()
 
-    def _complete(self) -> list[tuple[Any, CommandOut]]:
-        """Every member offered; or it commanded in this tick already (its step was taken without it), or
+    def _complete(self) -> list[tuple[Any, Any]]:
+        """Every member offered; or it commanded in this tick already (its item was computed without it), or
         missed the last tick in which any member commanded (free-running: a robot without poses does not
         hold the others back more than one tick; lock-step: no member misses a tick).
 
@@ -711,16 +779,41 @@ class StepBatch:
                 return []
         return self.flush()
 
-    def flush(self) -> list[tuple[Any, CommandOut]]:
+    def flush(self) -> list[tuple[Any, Any]]:
         """Compute what was offered now, whether or not every member has."""
         offered, self._offered = self._offered, {}
         self._newest, self._scan = -1, None
         for m, item in offered.items():
             self._done[m] = item.tick
+        return self._compute(offered)
+
+    def _compute(self, offered: dict[Any, Any]) -> list[tuple[Any, Any]]:
+        raise NotImplementedError
+
+
+class StepBatch(TickBatch):
+    """The law steps of the agents of one process, taken together (:func:`step_together`); items are what
+    :meth:`AgentCore.lockstep_inputs` or :meth:`AgentCore.free_running_inputs` returned (a stop without the
+    law is handed back as it is)."""
+
+    def __init__(self, clock: Callable[[], int] | None = None) -> None:
+        super().__init__()
+        self.clock = clock  # [ns]: when a flush sends its commands (free-running prediction), None: the inputs' time
+
+    def _compute(self, offered: dict[Any, Any]) -> list[tuple[Any, Any]]:
         pending = [(m, i) for m, i in offered.items() if isinstance(i, StepInputs)]
         sent = None if self.clock is None else self.clock()
         commands = dict(zip([m for m, _ in pending], step_together([i for _, i in pending], sent), strict=True))
         return [(m, commands[m] if isinstance(i, StepInputs) else i) for m, i in offered.items()]
+
+
+class ObserveBatch(TickBatch):
+    """The observations of the own poses of the agents of one process, taken together
+    (:func:`observe_together`); items are what :meth:`AgentCore.own_pose_inputs` returned, results the
+    states to publish."""
+
+    def _compute(self, offered: dict[Any, Any]) -> list[tuple[Any, Any]]:
+        return list(zip(offered, observe_together(list(offered.values())), strict=True))
 
 
 class PairHistory:
