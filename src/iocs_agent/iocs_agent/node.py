@@ -103,10 +103,10 @@ class PackedAgents:
       alone. A tick that the whole process missed (late for every pose of it) does not split the next.
     - Free-running, the members' own poses of a tick are observed together too
       (:func:`iocs_agent.runtime.observe_together`, :class:`iocs_agent.runtime.ObserveBatch`, the same
-      rule and wait), then every member's state is published and handed at once to the members that
-      observe it (:meth:`publish_state`), then the steps are offered. An observation was a third of a
-      member's Python; free-running N = 64 in two packs of 32 went from 0.62 to 0.43-0.47 core per pack
-      and from 65-74 % to 97-99 % of agent-ticks (bench/scale.py, alternated with the code before).
+      rule and wait); then every member's state is handed at once to the members that observe it
+      (:meth:`hand_over_state`), the steps are offered, and the states are published. An observation
+      was a third of a member's Python; free-running N = 64 in two packs of 32 went from 0.62 to about
+      0.45 core per pack, and from 65-74 % to 93-99 % of agent-ticks (bench/scale.py, alternated).
 
     A node made without one gets its own (a pack of one: the same code).
     """
@@ -146,12 +146,12 @@ class PackedAgents:
         node.create_subscription(msg_type, topic, hand_out, qos_profile,
                                  event_callbacks=qos.no_sub_events(), raw=True)
 
-    def publish_state(self, node: AgentNode, data: bytes) -> None:
-        """Publish ``node``'s state, and hand it at once to the members that observe it (free-running), as
-        if it had come back from DDS; the copy that does come back is then dropped. A member's step can then
-        use its packed neighbours' states of this tick, as it could when each own pose was a callback of
-        its own (the state of a member handled earlier in the burst often came back before the next one)."""
-        node.state_pub.publish(data)
+    def hand_over_state(self, node: AgentNode, data: bytes) -> None:
+        """Hand ``node``'s state at once to the members that observe it (free-running), as if it had come
+        back from DDS; the copy that does come back, once ``node`` has published it, is dropped. A member's
+        step can then use its packed neighbours' states of this tick, as it could when each own pose was a
+        callback of its own (the state of a member handled earlier in the burst often came back before the
+        next one)."""
         for key in self._by_topic.get(names.state_topic(node.agent_id), ()):
             self._handed[key] = data
             for each in self._handlers[key]:
@@ -210,7 +210,7 @@ class PackedAgents:
 
     def offer_observation(self, node: AgentNode, item: ObserveInputs) -> None:
         """A member's own pose of its tick; observed with the others' once all offered (then each member's
-        :meth:`AgentNode.observed`)."""
+        :meth:`AgentNode.step_observed`)."""
         self._deliver_states(self.observations.offer(node, item))
         self._arm()
 
@@ -246,10 +246,18 @@ class PackedAgents:
             self._partial.reset()
 
     def _deliver_states(self, states: list[tuple[AgentNode, StateOut]]) -> None:
-        for node, state in states:  # every state first, so that each step has its packed neighbours' of the tick
-            node.observed(state)
+        """Observed members: every state handed over first (each step then has its packed neighbours' of the
+        tick), then the steps, then the states published (the commands do not wait for 32 publications)."""
+        handed = []
+        for node, state in states:
+            if not node.intruder:
+                data = state_to_bytes(node.agent_id, state)
+                self.hand_over_state(node, data)
+                handed.append((node, data))
         for node, _ in states:
             node.step_observed()
+        for node, data in handed:
+            node.state_pub.publish(data)
         self._disarm()
 
     def _deliver(self, commands: list[tuple[AgentNode, CommandOut]]) -> None:
@@ -445,13 +453,9 @@ class AgentNode(Node):
         if self.mode == 'lockstep':
             self._try_lockstep()
 
-    def observed(self, out: StateOut) -> None:
-        """Free-running: the own pose of this tick is observed (with the other members'); publish the state."""
-        if not self.intruder:
-            self._pack.publish_state(self, state_to_bytes(self.agent_id, out))
-
     def step_observed(self) -> None:
-        """Free-running, after :meth:`observed`: offer the step of the tick (or stop on missing inputs)."""
+        """Free-running: the own pose of this tick is observed (with the other members', its state handed
+        over): offer the step of the tick (or stop on missing inputs)."""
         if self.intruder:
             return
         assert self.core is not None
