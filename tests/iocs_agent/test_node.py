@@ -9,13 +9,14 @@ from geometry_msgs.msg import PoseStamped, Twist
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import formation_to_msg, pose_to_bytes
+from iocs_agent.conversions import formation_to_msg, lost_pose_msg, pose_to_bytes
 from iocs_agent.formation import in_box
 from iocs_agent.node import AgentNode, PackedAgents
 from iocs_agent.scenario import ScenarioError, load_scenario
-from iocs_agent.wire import decode_agent_state, decode_twist
+from iocs_agent.wire import decode_agent_state, decode_twist, encode_agent_state
 from iocs_agent.yamlsafe import dump
 from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
@@ -152,48 +153,110 @@ def test_a_packed_free_running_agent_whose_own_pose_stops_stops_its_robot(tmp_pa
             node.destroy_node()
 
 
+class FreePair:
+    """Free-running agents 0 and 1 (1 observes 0) packed in one process, fed by calling their handlers (the
+    timers never run: what is under test is the order, not the wait). ``states``/``commands``: per agent,
+    the tick of every state and command published (a stop is a command too); ``sent``: the state bytes."""
+
+    def __init__(self, tmp_path, context):
+        sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
+        path = tmp_path / 'scenario.yaml'
+        path.write_text(dump(dict(sc.raw)))
+        self.pack = PackedAgents()
+        self.agents = [AgentNode(i, str(path), context=context, pack=self.pack,
+                                 parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1)]
+        assert self.agents[1].neighbours == [0]
+        self.commands: dict[int, list[int]] = {0: [], 1: []}
+        self.states: dict[int, list[int]] = {0: [], 1: []}
+        self.sent: dict[int, list[bytes]] = {0: [], 1: []}
+        for a in self.agents:  # agent 1 hears 0's state from the pack only (handed over in-process, as DDS would)
+            a.state_pub.publish = lambda data, i=a.agent_id: (self.states[i].append(decode_agent_state(data).tick),
+                                                              self.sent[i].append(data))
+            a.cmd_pub.publish = lambda data, a=a: self.commands[a.agent_id].append(a.core.stepped_tick)
+        self.dt_ns = int(sc.control.dt * 1e9)
+        self.t0 = self.agents[0].get_clock().now().nanoseconds - 10 * self.dt_ns
+        goal = formation_to_msg(sc.formation, sc.control.dt, self.t0)
+        for a in self.agents:
+            a._on_goal(goal)
+
+    def pose(self, i, tick, lost=False):
+        stamp = self.t0 + tick * self.dt_ns
+        data = (serialize_message(lost_pose_msg(stamp)) if lost
+                else pose_to_bytes(np.array([0.3 + 0.2 * i, 0.4, 0.3]), stamp))
+        if i == 0:
+            self.agents[1]._on_pose(0, data)
+        self.agents[i]._on_pose(i, data)
+
+    def ticks(self, *ticks):
+        for tick in ticks:
+            self.pose(0, tick)
+            self.pose(1, tick)
+            assert not self.agents[1]._stopped  # a command of the law: 0's state of the tick was there for the step
+
+    def destroy(self):
+        for a in self.agents:
+            a.destroy_node()
+
+
 def test_a_packed_agent_whose_next_own_pose_comes_before_the_others_is_stepped_before_it_observes_again(
         tmp_path, context):
     """The own pose of the next tick while this tick's observation still waits for another member: this tick is
     observed and stepped first (a command of every tick, in order), then the next one is taken; a member's step
-    has its packed neighbour's state of the same tick, handed over in-process. Handlers are
-    called directly, the timers never run: what is under test is the order, not the wait."""
-    sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
-    path = tmp_path / 'scenario.yaml'
-    path.write_text(dump(dict(sc.raw)))
-    pack = PackedAgents()
-    agents = [AgentNode(i, str(path), context=context, pack=pack,
-                        parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1)]
-    assert agents[1].neighbours == [0]
-    commands: dict[int, list[int]] = {0: [], 1: []}
-    states: dict[int, list[int]] = {0: [], 1: []}
+    has its packed neighbour's state of the same tick, handed over in-process."""
+    pair = FreePair(tmp_path, context)
     try:
-        for a in agents:  # agent 1 hears 0's state from the pack only (handed over in-process, as DDS would)
-            a.state_pub.publish = lambda data, i=a.agent_id: states[i].append(decode_agent_state(data).tick)
-            a.cmd_pub.publish = lambda data, a=a: commands[a.agent_id].append(a.core.stepped_tick)
-        dt_ns = int(sc.control.dt * 1e9)
-        t0 = agents[0].get_clock().now().nanoseconds - 10 * dt_ns
-        goal = formation_to_msg(sc.formation, sc.control.dt, t0)
-        for a in agents:
-            a._on_goal(goal)
-
-        def pose(i, tick):
-            data = pose_to_bytes(np.array([0.3 + 0.2 * i, 0.4, 0.3]), t0 + tick * dt_ns)
-            if i == 0:
-                agents[1]._on_pose(0, data)
-            agents[i]._on_pose(i, data)
-
-        for tick in (1, 2):
-            pose(0, tick)
-            pose(1, tick)
-            assert not agents[1]._stopped  # a command of the law: 0's state of the tick was there for the step
-        assert commands == {0: [1, 2], 1: [1, 2]} and states == {0: [1, 2], 1: [1, 2]}
-        pose(0, 3)  # agent 1's pose of tick 3 is late: agent 0's observation waits for it
-        assert states[0] == [1, 2]
-        pose(0, 4)  # ... still late: agent 0's tick 3 is observed and stepped before tick 4 is taken, and agent 1,
-        # which missed tick 3, does not hold tick 4 back (one command per tick, none a stop for 'no new own pose')
-        assert states[0] == [1, 2, 3, 4] and commands[0] == [1, 2, 3, 4]
-        assert states[1] == [1, 2] and commands[1] == [1, 2]
+        pair.ticks(1, 2)
+        assert pair.commands == {0: [1, 2], 1: [1, 2]} and pair.states == {0: [1, 2], 1: [1, 2]}
+        pair.pose(0, 3)  # agent 1's pose of tick 3 is late: agent 0's observation waits for it
+        assert pair.states[0] == [1, 2]
+        pair.pose(0, 4)  # ... still late: agent 0's tick 3 is observed and stepped before tick 4 is taken, and
+        # agent 1, which missed tick 3, does not hold tick 4 back (one command per tick, none a stop for 'no new
+        # own pose')
+        assert pair.states[0] == [1, 2, 3, 4] and pair.commands[0] == [1, 2, 3, 4]
+        assert pair.states[1] == [1, 2] and pair.commands[1] == [1, 2]
     finally:
-        for a in agents:
-            a.destroy_node()
+        pair.destroy()
+
+
+def test_a_waiting_observation_ends_with_the_timer_a_lost_pose_or_a_member_that_leaves(tmp_path, context):
+    pair = FreePair(tmp_path, context)
+    try:
+        pair.ticks(1)
+        pair.pose(0, 2)
+        assert pair.states[0] == [1] and pair.pack.observations.waiting
+        pair.pack._flush_partial()  # the timer: agent 0 is observed and stepped without 1
+        assert pair.states[0] == [1, 2] and pair.commands[0] == [1, 2] and not pair.pack.observations.waiting
+        assert pair.pack._partial.is_canceled()  # nothing waits: the timer is off
+        pair.pose(1, 2)  # agent 1's late pose of tick 2 is observed and stepped alone
+        assert pair.states[1] == [1, 2] and pair.commands[1] == [1, 2]
+        pair.pose(0, 3)
+        assert pair.states[0] == [1, 2] and not pair.pack._partial.is_canceled()  # waits for 1, the timer on
+        pair.pose(1, 3, lost=True)  # the camera lost robot 1: 0 waits no longer
+        assert pair.states[0] == [1, 2, 3] and pair.commands[0] == [1, 2, 3] and pair.pack._partial.is_canceled()
+        pair.pose(0, 4)
+        pair.agents[1]._on_stranger('a test')  # agent 1 stops for good: it leaves the batches, 0 goes on
+        assert pair.states[0] == [1, 2, 3, 4] and pair.commands[0] == [1, 2, 3, 4]
+        assert pair.pack.observations.members == [pair.agents[0]]
+    finally:
+        pair.destroy()
+
+
+def test_the_dds_copy_of_a_state_handed_over_in_process_is_dropped_even_when_it_comes_late(tmp_path, context):
+    pair = FreePair(tmp_path, context)
+    try:
+        heard = []
+        on_state = pair.agents[1]._on_state
+        pair.agents[1]._on_state = lambda agent, data: (heard.append(decode_agent_state(data).tick),
+                                                        on_state(agent, data))
+        pair.ticks(1, 2, 3)
+        assert heard == [1, 2, 3]  # handed over
+        (from_dds,) = [sub for sub in pair.agents[1].subscriptions if sub.topic_name == '/agent_0/state']
+        for data in pair.sent[0][::-1]:  # the copies, the oldest two ticks late (this process was behind)
+            from_dds.callback(bytes(data))
+        assert heard == [1, 2, 3]
+        newest = decode_agent_state(pair.sent[0][-1])
+        other = encode_agent_state(*newest._replace(psi=newest.psi + 0.1))  # a state of tick 3 not handed over
+        from_dds.callback(other)
+        assert heard == [1, 2, 3, 3]
+    finally:
+        pair.destroy()

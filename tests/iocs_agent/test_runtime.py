@@ -752,5 +752,8 @@ def test_an_observation_batch_waits_for_every_member_and_hands_back_each_state()
     assert batch.offer(2, cores[2].own_pose_inputs(DT_NS, poses[2])) == []
     assert cores[0].state is None  # not observed before the last member's pose
     out = dict(batch.offer(1, cores[1].own_pose_inputs(DT_NS, poses[1])))
-    assert sorted(out) == [0, 1, 2] and all(out[i].tick == 1 and cores[i].last_tick == 1 for i in out)
+    assert sorted(out) == [0, 1, 2] and all(out[i].tick == 1 and cores[i].state is not None for i in out)
+    assert not any(cores[i]._unobserved for i in out)
+    with pytest.raises(RuntimeError, match='before tick 2 was observed'):  # the pack's order (begin_tick) broken
+        cores[0].own_pose_inputs(2 * DT_NS, poses[0]), cores[0].own_pose_inputs(3 * DT_NS, poses[0])
     assert np.array_equal(cores[0].state.position_estimate, poses[0][:2])  # the leader's first pose

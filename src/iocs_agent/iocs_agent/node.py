@@ -28,6 +28,7 @@ held by one of those (:class:`PackedAgents`).
 from __future__ import annotations
 
 import sys
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -117,7 +118,9 @@ class PackedAgents:
     def __init__(self) -> None:
         self._handlers: dict[tuple[str, tuple[Any, ...]], list[Callable[[bytes], None]]] = {}
         self._by_topic: dict[str, list[tuple[str, tuple[Any, ...]]]] = {}
-        self._handed: dict[tuple[str, tuple[Any, ...]], bytes] = {}  # the last message handed over in-process
+        # The states handed over in-process whose DDS copies have not come back yet: as many as the topic's
+        # queue holds (a late process takes a copy after the next ones were handed over), and a few more.
+        self._handed: dict[tuple[str, tuple[Any, ...]], deque[bytes]] = {}
         self._watch: PublisherWatch | None = None
         self._expected: list[tuple[dict[str, set[str]], Callable[[str], None]]] = []
         self.steps = StepBatch()
@@ -137,8 +140,9 @@ class PackedAgents:
         self._by_topic.setdefault(topic, []).append(key)
 
         def hand_out(data: bytes) -> None:
-            if self._handed.get(key) == data:  # the DDS copy of a state a member handed over itself
-                del self._handed[key]
+            handed = self._handed.get(key)
+            if handed and data in handed:  # the DDS copy of a state a member handed over itself
+                handed.remove(data)
                 return
             for each in handlers:
                 each(data)
@@ -153,7 +157,7 @@ class PackedAgents:
         callback of its own (the state of a member handled earlier in the burst often came back before the
         next one)."""
         for key in self._by_topic.get(names.state_topic(node.agent_id), ()):
-            self._handed[key] = data
+            self._handed.setdefault(key, deque(maxlen=key[1][1] + 2)).append(data)  # key[1][1]: the QoS depth
             for each in self._handlers[key]:
                 each(data)
 
@@ -195,7 +199,8 @@ class PackedAgents:
 
     def join_steps(self, node: AgentNode, wait: float, observe: bool = False) -> None:
         """An agent whose law steps (and with ``observe`` its own poses' observations) are taken with the
-        others'; they wait for it at most ``wait`` [s] from the first offer."""
+        others'; they wait for it at most ``wait`` [s] (one timer for both batches: a batch that begins to
+        wait while the other does waits less)."""
         if self._partial is None:
             self._partial = node.create_timer(wait, self._flush_partial)
             self._partial.cancel()
@@ -248,9 +253,9 @@ class PackedAgents:
     def _deliver_states(self, states: list[tuple[AgentNode, StateOut]]) -> None:
         """Observed members: every state handed over first (each step then has its packed neighbours' of the
         tick), then the steps, then the states published (the commands do not wait for 32 publications)."""
-        handed = []
+        handed: list[tuple[AgentNode, bytes]] = []
         for node, state in states:
-            if not node.intruder:
+            if not node.intruder:  # a guard: an intruder has left the batches
                 data = state_to_bytes(node.agent_id, state)
                 self.hand_over_state(node, data)
                 handed.append((node, data))
@@ -455,7 +460,8 @@ class AgentNode(Node):
 
     def step_observed(self) -> None:
         """Free-running: the own pose of this tick is observed (with the other members', its state handed
-        over): offer the step of the tick (or stop on missing inputs)."""
+        over): offer the step of the tick (or stop on missing inputs, their age taken now, not at the pose's
+        arrival)."""
         if self.intruder:
             return
         assert self.core is not None

@@ -15,7 +15,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -182,7 +182,7 @@ class AgentCore:
         self.lockstep = lockstep
         self.bounds = bounds or InputBounds()
         self.state: ControllerState | None = None
-        self.last_tick = -1  # last observed own tick
+        self.last_tick = -1  # last own tick taken (observed, or waiting to be: _unobserved)
         self.stepped_tick = -1  # last tick whose command was taken (stepped, or handed out to be stepped, or a stop)
         self._ticks: dict[int, _Tick] = {}
         self._latest_pose: dict[int, tuple[int, FloatArray]] = {}
@@ -294,6 +294,9 @@ class AgentCore:
     def _own_pose_inputs(self, tick: int, stamp_ns: int, pose: FloatArray, now_ns: int | None) -> ObserveInputs | None:
         if tick <= self.last_tick:
             return None  # a repeat (e.g. a late-joining transient-local copy)
+        if self._unobserved:
+            raise RuntimeError(f'agent {self.agent_id}: own pose of tick {tick} taken before tick {self.last_tick} '
+                               'was observed')
         if self.lockstep and tick != self.last_tick + 1:
             raise InputError(f'own pose of tick {tick} after tick {self.last_tick}: lock-step ticks come one by one')
         self._latest_pose[self.agent_id] = (stamp_ns, pose)
@@ -684,6 +687,7 @@ def observe_together(items: list[ObserveInputs]) -> list[StateOut]:
         cores = [items[i].core for i in indices]
         if len(indices) == 1:  # the shapes of one agent: nothing stacked
             core, pose = cores[0], used[indices[0]][0]
+            assert first or core.state is not None
             state = initial_state(params, pose, core.agent_id == 0) if first else observe(params, core.state, pose)
             out[indices[0]] = core._observed(items[indices[0]], state, *used[indices[0]])
             continue
@@ -697,7 +701,7 @@ def observe_together(items: list[ObserveInputs]) -> list[StateOut]:
         for b, (i, core) in enumerate(zip(indices, cores, strict=True)):
             row = ControllerState(*(c[b].copy() for c in columns))
             out[i] = core._observed(items[i], row, *used[i])
-    return [s for s in out if s is not None]
+    return cast(list[StateOut], out)
 
 
 class TickBatch:
@@ -788,6 +792,7 @@ class TickBatch:
         return self._compute(offered)
 
     def _compute(self, offered: dict[Any, Any]) -> list[tuple[Any, Any]]:
+        """``(member, result)`` of every offered item, in the order offered."""
         raise NotImplementedError
 
 
