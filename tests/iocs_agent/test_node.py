@@ -57,6 +57,29 @@ def test_agents_of_one_process_subscribe_to_a_topic_they_share_once(scenario_pat
             node.destroy_node()
 
 
+def test_free_running_agents_that_know_their_pack_take_a_packed_neighbours_pose_with_its_own(tmp_path, context):
+    """Free-running, a neighbour's poses are queued deeper than the own: without the pack's members a packed
+    neighbour's pose topic is subscribed twice, with them once, at the depth of its owner's."""
+    sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
+    path = tmp_path / 'scenario.yaml'
+    path.write_text(dump(dict(sc.raw)))
+    counts = {}
+    for members in ((), (1, 2, 3)):
+        pack = PackedAgents(members)
+        nodes = [AgentNode(i, str(path), context=context, pack=pack) for i in (1, 2, 3)]
+        try:
+            counts[members] = pack.subscriptions
+            depths = {sub.topic_name: sub.qos_profile.depth for n in nodes for sub in n.subscriptions
+                      if sub.topic_name.endswith('/pose')}
+        finally:
+            for node in nodes:
+                node.destroy_node()
+    topics = {'/agent_0/pose', '/agent_1/pose', '/agent_2/pose', '/agent_3/pose',
+              '/agent_0/state', '/agent_1/state', '/agent_2/state'}
+    assert counts == {(): len(topics) + 2, (1, 2, 3): len(topics)}  # agents 1 and 2 are observed in the pack
+    assert depths['/agent_1/pose'] == depths['/agent_3/pose'] < depths['/agent_0/pose']  # 0 is not packed
+
+
 def test_unknown_agent_id_is_a_clear_error(scenario_path, context):
     with pytest.raises(ScenarioError, match='agent_id 7'):
         AgentNode(7, str(scenario_path), context=context)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import sys
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -109,13 +109,17 @@ class PackedAgents:
       was a third of a member's Python; free-running N = 64 in two packs of 32 went from 0.62 to about
       0.45 core per pack, and from 65-74 % to 93-99 % of agent-ticks (bench/scale.py, alternated).
 
+    - Free-running, a packed neighbour's pose topic is subscribed with its owner's QoS (``members``: one
+      subscription where there were two of different depths).
+
     A node made without one gets its own (a pack of one: the same code).
     """
 
     #: s a lock-step member that has its inputs waits for the others at most, before the steps are taken.
     PARTIAL_AFTER = 0.2
 
-    def __init__(self) -> None:
+    def __init__(self, members: Iterable[int] = ()) -> None:
+        self.members = frozenset(members)  # the agent ids of the pack, if known before its nodes are made
         self._handlers: dict[tuple[str, tuple[Any, ...]], list[Callable[[bytes], None]]] = {}
         self._by_topic: dict[str, list[tuple[str, tuple[Any, ...]]]] = {}
         # The states handed over in-process whose DDS copies have not come back yet: as many as the topic's
@@ -339,9 +343,11 @@ class AgentNode(Node):
         # Poses and states arrive as their CDR bytes (raw), read by iocs_agent.wire: rclpy's message objects
         # cost more per message than the control law.
         self._pack = pack if pack is not None else PackedAgents()
+        # A packed neighbour's pose is taken with its owner's QoS: one subscription for both, and this agent gets
+        # exactly the poses the neighbour observed (whose states it pairs them with).
         for agent in [self.agent_id, *self.neighbours]:
             self._pack.subscribe(self, PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
-                                 sub_qos if agent == self.agent_id else neighbour_qos)
+                                 sub_qos if agent == self.agent_id or agent in self._pack.members else neighbour_qos)
         for agent in self.neighbours:
             self._pack.subscribe(self, AgentState, names.state_topic(agent),
                                  lambda msg, a=agent: self._on_state(a, msg), neighbour_qos)

@@ -69,7 +69,7 @@ def main(args: list[str] | None = None) -> int:
         ids = parse_agents(options.agents)
     except ValueError as exc:
         parser.error(str(exc))
-    pack = PackedAgents()
+    pack = PackedAgents(ids)
     return run_nodes([partial(AgentNode, agent_id=i, pack=pack) for i in ids], 'iocs-agent-pack', ros,
                      executor=LEAN_EXECUTOR)
 
