@@ -63,21 +63,25 @@ def test_free_running_agents_that_know_their_pack_take_a_packed_neighbours_pose_
     sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
     path = tmp_path / 'scenario.yaml'
     path.write_text(dump(dict(sc.raw)))
-    counts = {}
+    counts, depths = {}, {}
     for members in ((), (1, 2, 3)):
         pack = PackedAgents(members)
         nodes = [AgentNode(i, str(path), context=context, pack=pack) for i in (1, 2, 3)]
         try:
             counts[members] = pack.subscriptions
-            depths = {sub.topic_name: sub.qos_profile.depth for n in nodes for sub in n.subscriptions
-                      if sub.topic_name.endswith('/pose')}
+            depths[members] = sorted((sub.topic_name, sub.qos_profile.depth) for n in nodes for sub in n.subscriptions
+                                     if sub.topic_name.endswith('/pose'))
         finally:
             for node in nodes:
                 node.destroy_node()
     topics = {'/agent_0/pose', '/agent_1/pose', '/agent_2/pose', '/agent_3/pose',
               '/agent_0/state', '/agent_1/state', '/agent_2/state'}
     assert counts == {(): len(topics) + 2, (1, 2, 3): len(topics)}  # agents 1 and 2 are observed in the pack
-    assert depths['/agent_1/pose'] == depths['/agent_3/pose'] < depths['/agent_0/pose']  # 0 is not packed
+    own, deep = 1, 5  # the own pose's depth, a neighbour's
+    assert depths[()] == [('/agent_0/pose', deep), ('/agent_1/pose', own), ('/agent_1/pose', deep),
+                          ('/agent_2/pose', own), ('/agent_2/pose', deep), ('/agent_3/pose', own)]
+    assert depths[(1, 2, 3)] == [('/agent_0/pose', deep), ('/agent_1/pose', own), ('/agent_2/pose', own),
+                                 ('/agent_3/pose', own)]  # 0 is not packed
 
 
 def test_unknown_agent_id_is_a_clear_error(scenario_path, context):
@@ -181,11 +185,11 @@ class FreePair:
     timers never run: what is under test is the order, not the wait). ``states``/``commands``: per agent,
     the tick of every state and command published (a stop is a command too); ``sent``: the state bytes."""
 
-    def __init__(self, tmp_path, context):
+    def __init__(self, tmp_path, context, members=()):
         sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
         path = tmp_path / 'scenario.yaml'
         path.write_text(dump(dict(sc.raw)))
-        self.pack = PackedAgents()
+        self.pack = PackedAgents(members)
         self.agents = [AgentNode(i, str(path), context=context, pack=self.pack,
                                  parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1)]
         assert self.agents[1].neighbours == [0]
@@ -237,6 +241,28 @@ def test_a_packed_agent_whose_next_own_pose_comes_before_the_others_is_stepped_b
         # own pose')
         assert pair.states[0] == [1, 2, 3, 4] and pair.commands[0] == [1, 2, 3, 4]
         assert pair.states[1] == [1, 2] and pair.commands[1] == [1, 2]
+    finally:
+        pair.destroy()
+
+
+def test_a_packed_neighbour_stores_a_pose_before_its_owner_completes_the_observation_and_steps(tmp_path, context):
+    """With the pack's members, 0's pose reaches 0 and 1 through one subscription: 1 must have stored it
+    before 0's handler ends the tick's observation (0's pose the last of the tick) and 1's step pairs 0's
+    state of the tick with it."""
+    pair = FreePair(tmp_path, context, members=(0, 1))
+    try:
+        subs = {sub.topic_name: sub for a in pair.agents for sub in a.subscriptions}
+        core = pair.agents[1].core
+        paired = []
+        inputs = core.free_running_inputs
+        core.free_running_inputs = lambda now, age: (paired.append((core.consistent_pair(0) or (None,))[0]),
+                                                     inputs(now, age))[1]
+        for tick in (1, 2, 3):
+            stamp = pair.t0 + tick * pair.dt_ns
+            subs['/agent_1/pose'].callback(pose_to_bytes(np.array([0.5, 0.4, 0.3]), stamp))
+            subs['/agent_0/pose'].callback(pose_to_bytes(np.array([0.3, 0.4, 0.3]), stamp))  # ends the batch
+        assert paired == [pair.t0 + tick * pair.dt_ns for tick in (1, 2, 3)]
+        assert pair.commands == {0: [1, 2, 3], 1: [1, 2, 3]} and not pair.agents[1]._stopped
     finally:
         pair.destroy()
 

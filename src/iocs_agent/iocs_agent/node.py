@@ -88,11 +88,11 @@ class PackedAgents:
     """What the agent nodes of one process share: common topics, the publisher check, the law's steps
     (and, free-running, the observations of their own poses).
 
-    - A topic that several of them observe with the same QoS (a neighbour's pose or state, or in
-      lock-step the own pose of one that another observes) is subscribed once, by the first of them,
-      and every message is handed to each in the order they asked: every node still subscribes only
-      to its own and its neighbours' topics, all of them through one queue of that QoS's depth, and
-      the process takes one copy, not one per agent.
+    - A topic that several of them observe with the same QoS (a neighbour's pose or state, or the own
+      pose of one that another observes: lock-step, or free-running when the pack knows its ``members``)
+      is subscribed once, by the first of them, and every message is handed to each (the owner of a
+      pose last): every node still subscribes only to its own and its neighbours' topics, all of them
+      through one queue of that QoS's depth, and the process takes one copy, not one per agent.
     - The publishers of every input topic are checked in one round a second, one graph query per topic
       (a check per agent cost 32 agents a fifth of their process's main thread).
     - The law's steps of the members are taken together once all have their inputs of the tick
@@ -106,9 +106,9 @@ class PackedAgents:
       (:func:`iocs_agent.runtime.observe_together`, :class:`iocs_agent.runtime.ObserveBatch`, the same
       rule and wait); then every member's state is handed at once to the members that observe it
       (:meth:`hand_over_state`), the steps are offered, and the states are published. An observation
-      was a third of a member's Python; free-running N = 64 in two packs of 32 went from 0.62 to about
-      0.45 core per pack, and from 65-74 % to 93-99 % of agent-ticks (bench/scale.py, alternated).
-
+      was a third of a member's Python; with the change below, free-running N = 64 in two packs of 32
+      went from 0.61-0.65 to 0.37-0.45 core per pack, and from 65-74 % to 93-99.9 % of agent-ticks
+      (bench/scale.py, alternated; README.md).
     - Free-running, a packed neighbour's pose topic is subscribed with its owner's QoS (``members``: one
       subscription where there were two of different depths).
 
@@ -122,6 +122,7 @@ class PackedAgents:
         self.members = frozenset(members)  # the agent ids of the pack, if known before its nodes are made
         self._handlers: dict[tuple[str, tuple[Any, ...]], list[Callable[[bytes], None]]] = {}
         self._by_topic: dict[str, list[tuple[str, tuple[Any, ...]]]] = {}
+        self._owned: set[tuple[str, tuple[Any, ...]]] = set()  # pose topics with their owner's handler (last)
         # The states handed over in-process whose DDS copies have not come back yet: as many as the topic's
         # queue holds (a late process takes a copy after the next ones were handed over), and a few more.
         self._handed: dict[tuple[str, tuple[Any, ...]], deque[bytes]] = {}
@@ -133,12 +134,18 @@ class PackedAgents:
         self._watched: list[AgentNode] = []
 
     def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
-                  qos_profile: Any) -> None:
-        """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` if no node of this process has yet."""
+                  qos_profile: Any, owner: bool = False) -> None:
+        """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` if no node of this process has yet.
+
+        ``owner``: the handler of the agent whose own pose the topic is; it runs after the others', so that a
+        packed observer has stored the pose before the owner's completes the tick's observation (and its
+        step, which pairs the owner's state with that pose)."""
         key = (topic, (qos_profile.history, qos_profile.depth, qos_profile.reliability, qos_profile.durability))
         handlers = self._handlers.get(key)
+        if owner:
+            self._owned.add(key)
         if handlers is not None:
-            handlers.append(handler)
+            handlers.insert(len(handlers) - (key in self._owned and not owner), handler)
             return
         handlers = self._handlers[key] = [handler]
         self._by_topic.setdefault(topic, []).append(key)
@@ -347,7 +354,8 @@ class AgentNode(Node):
         # exactly the poses the neighbour observed (whose states it pairs them with).
         for agent in [self.agent_id, *self.neighbours]:
             self._pack.subscribe(self, PoseStamped, names.pose_topic(agent), lambda msg, a=agent: self._on_pose(a, msg),
-                                 sub_qos if agent == self.agent_id or agent in self._pack.members else neighbour_qos)
+                                 sub_qos if agent == self.agent_id or agent in self._pack.members else neighbour_qos,
+                                 owner=agent == self.agent_id)
         for agent in self.neighbours:
             self._pack.subscribe(self, AgentState, names.state_topic(agent),
                                  lambda msg, a=agent: self._on_state(a, msg), neighbour_qos)
