@@ -620,6 +620,17 @@ class StepInputs:
 _STATE_FIELDS = [f.name for f in dataclasses.fields(ControllerState)]
 
 
+def _stacked(cores: list[AgentCore]) -> ControllerState:
+    """The control-law states of several agents stacked along a leading axis (for one call of the law)."""
+    return ControllerState(**{name: np.array([getattr(c.state, name) for c in cores]) for name in _STATE_FIELDS})
+
+
+def _rows(state: ControllerState, n: int) -> list[ControllerState]:
+    """The ``n`` agents' states of a stacked one, each its own copy."""
+    columns = [getattr(state, name) for name in _STATE_FIELDS]
+    return [ControllerState(*(c[b].copy() for c in columns)) for b in range(n)]
+
+
 def step_together(steps: list[StepInputs], sent_ns: int | None = None) -> list[CommandOut]:
     """The law's steps of several agents of one tick, in one call of :func:`iocs_agent.law.step` per
     group of agents with the same number of neighbours and the same control parameters.
@@ -649,18 +660,15 @@ def step_together(steps: list[StepInputs], sent_ns: int | None = None) -> list[C
                                  g.core.desired_at(g.tick))
             out[indices[0]] = g.core._finish(g, new, float(v), float(omega), sent_ns)
             continue
-        state = ControllerState(**{name: np.array([getattr(g.core.state, name) for g in group])
-                                   for name in _STATE_FIELDS})
+        state = _stacked([g.core for g in group])
         z, eta = relative_measurements(np.array([g.own for g in group]),
                                        np.array([g.poses for g in group]).reshape(len(group), degree, 3))
         estimates = np.array([g.estimates for g in group]).reshape(len(group), degree, 2)
         psi = np.array([g.psi for g in group]).reshape(len(group), degree)
         desired = np.array([g.core.desired_at(g.tick) for g in group])
         new, v, omega = step(params, state, z, eta, estimates, psi, np.ones(psi.shape, dtype=bool), desired)
-        columns = [getattr(new, name) for name in _STATE_FIELDS]
         v_list, omega_list = v.tolist(), omega.tolist()
-        for b, (i, g) in enumerate(zip(indices, group, strict=True)):
-            row = ControllerState(*(c[b].copy() for c in columns))
+        for b, (i, g, row) in enumerate(zip(indices, group, _rows(new, len(group)), strict=True)):
             out[i] = g.core._finish(g, row, v_list[b], omega_list[b], sent_ns)
     return [c for c in out if c is not None]
 
@@ -695,11 +703,8 @@ def observe_together(items: list[ObserveInputs]) -> list[StateOut]:
         if first:
             states = initial_state(params, poses, np.array([c.agent_id == 0 for c in cores]))
         else:
-            states = observe(params, ControllerState(**{name: np.array([getattr(c.state, name) for c in cores])
-                                                        for name in _STATE_FIELDS}), poses)
-        columns = [getattr(states, name) for name in _STATE_FIELDS]
-        for b, (i, core) in enumerate(zip(indices, cores, strict=True)):
-            row = ControllerState(*(c[b].copy() for c in columns))
+            states = observe(params, _stacked(cores), poses)
+        for i, core, row in zip(indices, cores, _rows(states, len(cores)), strict=True):
             out[i] = core._observed(items[i], row, *used[i])
     return cast(list[StateOut], out)
 
