@@ -20,7 +20,7 @@ instead of 13 ms of CPU per tick and runs at 190-220 instead of 118 ticks/s (ben
 invocation). Nodes with threads of their own (bridge, vision, camera, live view, replay, emulated
 robots) keep :data:`DEFAULT_EXECUTOR`. The events executor's faults seen here before (it ignored SIGINT and
 SIGTERM, and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
-timeout, and go away when it is spun with ``spin_once(timeout)`` in a loop (:func:`spin`).
+timeout, and go away when it is spun with a timeout and a timer that checks for signals (:func:`spin`).
 
 Signals: SIGINT and SIGTERM set a flag that ends the loop between two callbacks (at most
 :data:`SPIN_PERIOD` later). rclpy's own handlers raise KeyboardInterrupt inside whichever callback
@@ -37,11 +37,14 @@ from typing import Any
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rclpy.task import Future
 
 # Keyword defaults of the nodes that work every tick. Parameters are read once at start-up, and the
 # six parameter services per node sit in every wait of the executor: without them lock-step runs
@@ -56,8 +59,8 @@ EXECUTORS = ('events', 'single', 'multi', 'waitset')
 DEFAULT_EXECUTOR = 'single'
 # The choice of nodes that call rclpy from the executor's thread only (see the module docstring).
 LEAN_EXECUTOR = 'events'
-# s per spin_once of the events executor: its spin() without a timeout busy-loops and never returns
-# to Python, so signals were never handled; a timeout bounds how late a signal is seen.
+# s: how late a signal (or a node's done()) is seen by spin(); its spin() without a timeout busy-loops and
+# never returns to Python, so signals were never handled.
 SPIN_PERIOD = 0.2
 
 
@@ -92,14 +95,36 @@ def make_executor(kind: str | None = None, context: Context | None = None) -> An
 def spin(executor: Any, context: Context | None = None, stop: Callable[[], bool] = lambda: False) -> None:
     """Spin until ``stop()`` holds or the context is shut down.
 
-    Always ``spin_once`` with a timeout: the events executor's ``spin()`` busy-loops and does not
-    see signals (see the module docstring). Its ``spin_until_future_complete`` with a timeout saves
-    about 5 us per message but honours the timeout only when its queue is empty: under a steady
-    flood of messages a SIGTERM was acted on after 17 s instead of 0.3 s.
+    Never the events executor's ``spin()``: it busy-loops and does not see signals (see the module
+    docstring). The events executor is spun by ``spin_until_future_complete`` with a timeout, which
+    handles messages in C++ until the future is done; a steady timer of :data:`SPIN_PERIOD` on the
+    first node checks ``stop()`` and completes the future. The timer is needed: the timeout alone is
+    honoured only when the queue is empty, and under a steady flood a SIGTERM was acted on after 17 s
+    instead of 0.3 s. Against ``spin_once`` in a Python loop, which returns after every message, this
+    costs 27-30 instead of 38-40 us of CPU per message (one raw subscriber, 8000 messages/s,
+    alternated), and a free-running N = 32 of two packs needed 1.45-1.74 instead of 1.70-1.89 cores
+    (bench/scale.py, alternated, three rounds). ``stop()`` is therefore seen at most ``SPIN_PERIOD``
+    after it holds, not after the next message. Other executors: ``spin_once`` in a loop.
     """
     context = context or executor.context
-    while context.ok() and not stop():
-        executor.spin_once(timeout_sec=SPIN_PERIOD)
+    nodes = list(executor.get_nodes()) if isinstance(executor, _rclpy.EventsExecutor) else []
+    if not nodes:
+        while context.ok() and not stop():
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
+        return
+    ended = Future()
+
+    def check() -> None:
+        if not ended.done() and (stop() or not context.ok()):
+            ended.set_result(None)
+
+    timer = nodes[0].create_timer(SPIN_PERIOD, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    try:
+        while context.ok() and not stop():
+            executor.spin_until_future_complete(ended, timeout_sec=SPIN_PERIOD)
+    finally:
+        if context.ok():
+            nodes[0].destroy_timer(timer)
 
 
 class StopSignals:
