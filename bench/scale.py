@@ -152,12 +152,25 @@ def tick_figures(data: Any, converged_tick: int | None = None) -> dict[str, Any]
     commanded (a cmd_vel matched to that tick's own pose, and its state of that tick recorded), and
     pose -> command latency at the recorder.
 
+    Two readings of "commanded in the tick". ``every_agent_fraction``: the command reached the
+    recorder before the agent's next pose did (the matching of :mod:`iocs_bringup.bagread`). The
+    simulator publishes a tick's poses one after another, so for the agents it publishes last this
+    lets a command through up to the length of that burst after the simulator's next step, which
+    moved the robot by the command before (and the command after overwrites it). ``every_agent_in_
+    time_fraction``: the command reached the recorder before the next tick's stamp (the simulator's
+    clock when it stepped; the recorder's receive times are on the same system clock). The recorder
+    receives a command no earlier than the simulator does, so this reading is never too lenient.
+    ``stamp_to_command_*``: from the simulator's step to the command at the recorder (the budget is
+    one tick, 20 ms).
+
     A zero command counts as a command: a parked robot's is zero (counting only non-zero ones, as
     this bench once did, made every tick after convergence a miss). The zero commands before
     ``converged_tick`` (a tick of the run: the bench's scenarios have one phase, so the summary's
     tick after the last phase's start is the run's) are reported apart (``stop_fraction_before_convergence``)."""
-    published = np.flatnonzero((data.pose_receive_ns >= 0).any(axis=1))
-    published = published[1:-1]  # the first tick starts the run, the last is cut by the end
+    recorded = np.flatnonzero((data.pose_receive_ns >= 0).any(axis=1))
+    published = recorded[1:-1]  # the first tick starts the run, the last is cut by the end
+    stamps = np.where(data.pose_stamp_ns >= 0, data.pose_stamp_ns, np.iinfo(np.int64).max).min(axis=1)
+    tick_stamp, next_stamp = stamps[published], stamps[recorded[2:]]  # each tick's step, and the next one's
     cmd = data.commands[published]
     commanded = np.isfinite(cmd).all(axis=-1)
     observed = np.isfinite(data.psi[published])
@@ -165,8 +178,10 @@ def tick_figures(data: Any, converged_tick: int | None = None) -> dict[str, Any]
     stops = commanded[moving] & (np.abs(cmd[moving]).sum(axis=-1) == 0)
     every = (commanded & observed).all(axis=1)
     recv, cmd_recv = data.pose_receive_ns[published], data.command_receive_ns[published]
+    in_time = commanded & observed & (cmd_recv >= 0) & (cmd_recv < next_stamp[:, None])
     ok = (recv >= 0) & (cmd_recv >= 0)
     latency = (cmd_recv[ok] - recv[ok]) / 1e6
+    from_stamp = (cmd_recv - tick_stamp[:, None])[cmd_recv >= 0] / 1e6
     span = (data.pose_receive_ns[published[-1]].max() - data.pose_receive_ns[published[0]].max()) / 1e9 \
         if len(published) > 1 else float('nan')
     return {
@@ -175,10 +190,14 @@ def tick_figures(data: Any, converged_tick: int | None = None) -> dict[str, Any]
         'ticks_skipped_by_sim': int(published[-1] - published[0] + 1 - len(published)) if len(published) else 0,
         'every_agent_fraction': float(every.mean()) if len(every) else float('nan'),
         'agent_tick_fraction': float((commanded & observed).mean()) if len(every) else float('nan'),
+        'every_agent_in_time_fraction': float(in_time.all(axis=1).mean()) if len(every) else float('nan'),
+        'agent_tick_in_time_fraction': float(in_time.mean()) if len(every) else float('nan'),
         'stop_fraction_before_convergence': float(stops.sum() / max(commanded[moving].sum(), 1)),
         'poses_recorded_fraction': float((recv >= 0).mean()) if len(every) else float('nan'),
         'latency_p50_ms': float(np.percentile(latency, 50)) if len(latency) else float('nan'),
         'latency_p99_ms': float(np.percentile(latency, 99)) if len(latency) else float('nan'),
+        'stamp_to_command_p50_ms': float(np.percentile(from_stamp, 50)) if len(from_stamp) else float('nan'),
+        'stamp_to_command_p99_ms': float(np.percentile(from_stamp, 99)) if len(from_stamp) else float('nan'),
     }
 
 
@@ -195,7 +214,10 @@ def _fmt(row: dict[str, Any]) -> str:
             f"every agent in {100 * r.get('every_agent_fraction', nan):5.1f} % of {r.get('ticks_published', 0)} ticks "
             f"(agent-ticks {100 * r.get('agent_tick_fraction', nan):.1f} %, sim {r.get('sim_rate_hz', nan):.1f} Hz, "
             f"stops before convergence {100 * r.get('stop_fraction_before_convergence', nan):.1f} %), "
-            f"latency p50 {r.get('latency_p50_ms', nan):.1f} p99 {r.get('latency_p99_ms', nan):.1f} ms, "
+            f"latency p50 {r.get('latency_p50_ms', nan):.1f} p99 {r.get('latency_p99_ms', nan):.1f} ms; "
+            f"before the next tick: every agent in {100 * r.get('every_agent_in_time_fraction', nan):.1f} % "
+            f"(agent-ticks {100 * r.get('agent_tick_in_time_fraction', nan):.1f} %), tick -> command "
+            f"p50 {r.get('stamp_to_command_p50_ms', nan):.1f} p99 {r.get('stamp_to_command_p99_ms', nan):.1f} ms; "
             f"converged at {r['converged_tick']}, {tail}")
 
 
