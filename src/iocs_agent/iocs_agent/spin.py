@@ -22,9 +22,10 @@ robots) keep :data:`DEFAULT_EXECUTOR`. The events executor's faults seen here be
 SIGTERM, and busy-looped at 0.15 core with nothing to do) both come from ``EventsExecutor.spin()`` without a
 timeout, and go away when it is spun with a timeout and a timer that checks for signals (:func:`spin`).
 
-Signals: SIGINT and SIGTERM set a flag that ends the loop between two callbacks (at most
-:data:`SPIN_PERIOD` later). rclpy's own handlers raise KeyboardInterrupt inside whichever callback
-runs, which the events executor logs as a FATAL error with a traceback before it ends the process.
+Signals: SIGINT and SIGTERM set a flag that :func:`spin`'s timer reads every :data:`SPIN_PERIOD`; the
+loop ends then (after the callbacks already waiting). rclpy's own handlers raise KeyboardInterrupt
+inside whichever callback runs, which the events executor logs as a FATAL error with a traceback
+before it ends the process.
 """
 
 from __future__ import annotations
@@ -100,30 +101,31 @@ def spin(executor: Any, context: Context | None = None, stop: Callable[[], bool]
     handles messages in C++ until the future is done; a steady timer of :data:`SPIN_PERIOD` on the
     first node checks ``stop()`` and completes the future. The timer is needed: the timeout alone is
     honoured only when the queue is empty, and under a steady flood a SIGTERM was acted on after 17 s
-    instead of 0.3 s. Against ``spin_once`` in a Python loop, which returns after every message, this
-    costs 27-30 instead of 38-40 us of CPU per message (one raw subscriber, 8000 messages/s,
-    alternated), and a free-running N = 32 of two packs needed 1.45-1.74 instead of 1.70-1.89 cores
-    (bench/scale.py, alternated, three rounds). ``stop()`` is therefore seen at most ``SPIN_PERIOD``
-    after it holds, not after the next message. Other executors: ``spin_once`` in a loop.
+    instead of 0.3 s. ``spin_once`` in a Python loop returned after every message and cost about a
+    third more CPU per message (README, "Measured here"). So ``stop()`` is seen at the timer's next
+    tick, not after the next message (later if callbacks already waiting take longer: they run first).
+    Other executors: ``spin_once`` in a loop.
     """
     context = context or executor.context
     nodes = list(executor.get_nodes()) if isinstance(executor, _rclpy.EventsExecutor) else []
-    if not nodes:
-        while context.ok() and not stop():
-            executor.spin_once(timeout_sec=SPIN_PERIOD)
-        return
     ended = Future()
 
     def check() -> None:
         if not ended.done() and (stop() or not context.ok()):
             ended.set_result(None)
 
-    timer = nodes[0].create_timer(SPIN_PERIOD, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    timer = nodes[0].create_timer(SPIN_PERIOD, check, clock=steady) if nodes else None
     try:
         while context.ok() and not stop():
+            if timer is None:
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
+                continue
+            if ended.done():  # a stop() that held when checked and no longer does: wait for the next
+                ended = Future()
             executor.spin_until_future_complete(ended, timeout_sec=SPIN_PERIOD)
     finally:
-        if context.ok():
+        if timer is not None and context.ok():
             nodes[0].destroy_timer(timer)
 
 
