@@ -13,8 +13,10 @@ Sections (``--sections``, default all):
                ratio to real time, CPU per tick over all processes (start-up excluded).
 ``free``       free-running at 50 Hz, N = 16/32/64: CPU per agent, the fraction of ticks in which
                every agent received its own pose and inputs and commanded (a cmd_vel matched to
-               that tick's pose, and its state of that tick), pose -> command latency p50/p99
-               (both arrivals at the recorder), convergence, and the fraction of stop commands
+               that tick's pose, and its state of that tick), the same counting a command only
+               if it reached the recorder before the simulator's next step ("before the next
+               tick"), pose -> command latency p50/p99 (both arrivals at the recorder), tick ->
+               command (from the simulator's step), convergence, and the fraction of stop commands
                before convergence (a stop on late inputs, or a robot parked early).
 ``executors``  the same workloads on every executor of ``iocs_agent.spin`` (``IOCS_EXECUTOR``):
                lock-step N = 4 packed, free-running N = 16 packed.
@@ -158,8 +160,9 @@ def tick_figures(data: Any, converged_tick: int | None = None) -> dict[str, Any]
     lets a command through up to the length of that burst after the simulator's next step, which
     moved the robot by the command before (and the command after overwrites it). ``every_agent_in_
     time_fraction``: the command reached the recorder before the next tick's stamp (the simulator's
-    clock when it stepped; the recorder's receive times are on the same system clock). The recorder
-    receives a command no earlier than the simulator does, so this reading is never too lenient.
+    clock when it stepped; the recorder's receive times are on the same system clock). It is a
+    stricter proxy, not the simulator's own account: the recorder can take a command before the
+    busy simulator does, and two late steps stamped into one tick leave only the later stamp.
     ``stamp_to_command_*``: from the simulator's step to the command at the recorder (the budget is
     one tick, 20 ms).
 

@@ -58,3 +58,20 @@ def test_a_missing_state_or_command_is_a_miss_in_both_readings():
     figures = scale.tick_figures(data)
     assert figures['every_agent_fraction'] == 0.5
     assert figures['every_agent_in_time_fraction'] == 0.5
+
+
+def test_the_next_step_is_the_next_tick_the_simulator_published():
+    """Tick 3 was skipped by the simulator (no poses); agent 1's pose of tick 5 was not recorded. The
+    next step of tick 2 is tick 4's (80 ms), of tick 4 tick 5's (100 ms, from agent 0's pose)."""
+    data = run_data(ticks=7)
+    data.pose_stamp_ns[3] = data.pose_receive_ns[3] = data.command_receive_ns[3] = -1
+    data.commands[3] = np.nan
+    data.psi[3] = np.nan
+    data.pose_stamp_ns[5, 1] = data.pose_receive_ns[5, 1] = -1
+    data.command_receive_ns[2] = (65 * MS, 85 * MS)  # in time (before 80 ms), late
+    data.command_receive_ns[4] = (105 * MS, 95 * MS)  # late (after 100 ms), in time
+    figures = scale.tick_figures(data)
+    assert figures['ticks_published'] == 4  # 1, 2, 4, 5
+    assert figures['every_agent_fraction'] == 1.0
+    assert figures['every_agent_in_time_fraction'] == 0.5
+    assert figures['agent_tick_in_time_fraction'] == 6 / 8
