@@ -113,6 +113,41 @@ def test_sim_and_four_agents_in_one_process_converge(scenario_path, context):
     assert np.all(np.isfinite(sim.poses))
 
 
+def counting(compute, sizes: list[int]):
+    """``compute`` of a batch, recording how many members each call served."""
+    def counted(offered):
+        sizes.append(len(offered))
+        return compute(offered)
+    return counted
+
+
+def test_a_lockstep_pack_observes_its_own_poses_of_a_tick_together_and_moves_as_unpacked(scenario_path, context):
+    """Lock-step, the four agents of one pack observe their own poses of a tick in one batch (then step
+    in one), and the robots move exactly as with four unpacked agents."""
+    poses = {}
+    batches: list[int] = []
+    for packed in (False, True):
+        sim = SimNode(str(scenario_path), context=context)
+        referee = RefereeNode(str(scenario_path), autostart=True, context=context)
+        pack = PackedAgents(list(range(4))) if packed else None
+        agents = [AgentNode(i, str(scenario_path), context=context, pack=pack) for i in range(4)]
+        if pack is not None:
+            pack.observations._compute = counting(pack.observations._compute, batches)
+        executor = SingleThreadedExecutor(context=context)
+        for node in [sim, referee, *agents]:
+            executor.add_node(node)
+        try:
+            assert spin_until(executor, lambda sim=sim: sim.tick >= 30, seconds=120)
+            poses[packed] = sim.poses.copy() if sim.tick == 30 else None
+        finally:
+            for node in [sim, referee, *agents]:
+                node.destroy_node()
+    assert batches and set(batches) == {4}  # every tick's four own poses in one observation
+    assert len(batches) >= 30
+    assert poses[True] is not None and poses[False] is not None
+    assert np.array_equal(poses[True], poses[False])
+
+
 def test_with_the_safety_stage_an_agent_also_hears_its_own_sensing_only(tmp_path, context):
     sc = load_scenario(SCENARIOS / 'epuck_static.yaml', ['control.safety=barrier'])
     path = tmp_path / 'scenario.yaml'

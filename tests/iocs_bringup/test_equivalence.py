@@ -5,6 +5,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import SCENARIOS
 from rosbags.highlevel import AnyReader
 
@@ -28,9 +29,11 @@ def bag_positions(bag: Path, n: int, dt: float) -> dict[tuple[int, int], np.ndar
     return out
 
 
-def test_distributed_lockstep_equals_batch(scenario_path, tmp_path, domain_id):
-    # The seed as ``--seed`` gives it: the run's scenario.yaml must record it for the batch below.
-    result = run(scenario_path, [f'run.max_ticks={TICKS}'], output_dir=tmp_path, seed=11,
+@pytest.mark.parametrize('pack', [1, 4])
+def test_distributed_lockstep_equals_batch(scenario_path, tmp_path, domain_id, pack):
+    # The seed as ``--seed`` gives it: the run's scenario.yaml must record it for the batch below. Packed,
+    # the agents' own poses of a tick are observed in one call and their steps taken in another.
+    result = run(scenario_path, [f'run.max_ticks={TICKS}'], output_dir=tmp_path, seed=11, pack=pack,
                  domain_id=domain_id, stop_on_convergence=False, progress=lambda _line: None)
     assert result.reason == 'max_ticks', result.reason
     sc = load_scenario(Path(result.run_dir) / 'scenario.yaml')

@@ -86,7 +86,7 @@ def desired_differs(a: list[tuple[int, Any]], b: list[tuple[int, Any]]) -> bool:
 
 class PackedAgents:
     """What the agent nodes of one process share: common topics, the publisher check, the law's steps
-    (and, free-running, the observations of their own poses).
+    and the observations of their own poses.
 
     - A topic that several of them observe with the same QoS (a neighbour's pose or state, or the own
       pose of one that another observes: lock-step, or free-running when the pack knows its ``members``)
@@ -102,13 +102,14 @@ class PackedAgents:
       process) or half a tick (free-running: its pose is late), and not at all for one whose pose was
       lost or that missed the last tick the others commanded in; a member late after that is stepped
       alone. A tick that the whole process missed (late for every pose of it) does not split the next.
-    - Free-running, the members' own poses of a tick are observed together too
+    - The members' own poses of a tick are observed together too
       (:func:`iocs_agent.runtime.observe_together`, :class:`iocs_agent.runtime.ObserveBatch`, the same
       rule and wait); then every member's state is handed at once to the members that observe it
-      (:meth:`hand_over_state`), the steps are offered, and the states are published. An observation
-      was a third of a member's Python; with the change below, free-running N = 64 in two packs of 32
-      went from 0.61-0.65 to 0.37-0.45 core per pack, and from 65-74 % to 93-99.9 % of agent-ticks
-      (bench/scale.py, alternated; README.md).
+      (:meth:`hand_over_state`), the steps are offered (lock-step: once a member has every input of the
+      tick), and the states are published. An observation was a third of a member's Python; with the
+      change below, free-running N = 64 in two packs of 32 went from 0.61-0.65 to 0.37-0.45 core per
+      pack, and from 65-74 % to 93-99.9 % of agent-ticks; lock-step N = 64 from 22-24 to 26-28 ticks/s
+      (bench/scale.py, alternated; README.md). A lost own pose is not waited for.
     - Free-running, a packed neighbour's pose topic is subscribed with its owner's QoS (``members``: one
       subscription where there were two of different depths).
 
@@ -372,7 +373,7 @@ class AgentNode(Node):
         if self.mode == 'lockstep':
             self._retry = self.create_timer(0.01, self._flush_command)
             self._retry.cancel()
-            self._pack.join_steps(self, PackedAgents.PARTIAL_AFTER)
+            self._pack.join_steps(self, PackedAgents.PARTIAL_AFTER, observe=True)
         else:
             self._pack.watch_own_poses(self, self.scenario.control.dt)
             self._pack.join_steps(self, 0.5 * self.scenario.control.dt, observe=True)
@@ -444,26 +445,29 @@ class AgentNode(Node):
         if agent == self.agent_id:
             self._pack.begin_tick(self)
         now = self._now_ns()
-        free_own = self.mode != 'lockstep' and agent == self.agent_id
+        own = agent == self.agent_id
+        lockstep = self.mode == 'lockstep'
         inputs: ObserveInputs | None = None
+        out: StateOut | None = None
         try:
             msg = pose_fields(data)
             if is_lost(msg):
-                if free_own:  # free-running: a robot without poses stops by staleness
+                if own:  # the other members' observations of the tick do not wait for this one
                     tick = self.core.tick_of(msg.stamp_ns)
                     self._pack.skip_observation(self, tick)
-                    self._pack.skip_step(self, tick)
-                if self.mode != 'lockstep':
+                    if not lockstep:  # free-running: a robot without poses stops by staleness
+                        self._pack.skip_step(self, tick)
+                if not lockstep:
                     return
                 out = self.core.on_lost(agent, msg.stamp_ns)
-            elif free_own:  # observed with the other members' own poses of the tick (PackedAgents)
+            elif own:  # observed with the other members' own poses of the tick (PackedAgents)
                 inputs = self.core.own_pose_inputs(msg.stamp_ns, msg_to_pose(msg), now_ns=now)
             else:
                 out = self.core.on_pose(agent, msg.stamp_ns, msg_to_pose(msg), now_ns=now)
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
             return
-        if free_own:
+        if own and (inputs is not None or not lockstep):
             if inputs is not None:
                 self._pack.offer_observation(self, inputs)
             return
@@ -473,12 +477,15 @@ class AgentNode(Node):
             self._try_lockstep()
 
     def step_observed(self) -> None:
-        """Free-running: the own pose of this tick is observed (with the other members', its state handed
-        over): offer the step of the tick (or stop on missing inputs, their age taken now, not at the pose's
-        arrival)."""
+        """The own pose of this tick is observed (with the other members', its state handed over): offer
+        the step of the tick. Lock-step: once every input of the tick is in. Free-running: now, or stop on
+        missing inputs (their age taken now, not at the pose's arrival)."""
         if self.intruder:
             return
         assert self.core is not None
+        if self.mode == 'lockstep':
+            self._try_lockstep()
+            return
         ready, problem = self.core.free_running_inputs(self._now_ns(), self.stale_after_ns)
         if ready is None:
             self._report_escapes()
