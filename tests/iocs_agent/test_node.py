@@ -344,3 +344,51 @@ def test_the_dds_copy_of_a_state_handed_over_in_process_is_dropped_even_when_it_
         assert heard == [1, 2, 3, 3]
     finally:
         pair.destroy()
+
+
+def test_a_lockstep_pack_does_not_wait_for_a_lost_own_pose_and_stops_the_robots_concerned(tmp_path, context):
+    """Lock-step agents 0 and 1 (1 observes 0) packed, fed by calling their handlers. The camera loses robot 1
+    in tick 2: agent 0's observation and step do not wait for it, and 1 commands a stop. It loses robot 0 in
+    tick 3: 0 stops, and so does 1, which does not see its neighbour."""
+    pack = PackedAgents((0, 1))
+    agents = [AgentNode(i, str(SCENARIOS / 'paper_static.yaml'), context=context, pack=pack,
+                        parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1)]
+    assert agents[0].mode == 'lockstep' and agents[1].neighbours == [0]
+    commands: dict[int, list[tuple[int, bool]]] = {0: [], 1: []}  # (tick, a stop) of every command
+    for a in agents:  # agent 1 hears 0's state from the pack only (handed over in-process, as DDS would)
+        a.state_pub.publish = lambda data: None
+        a.cmd_pub.get_subscription_count = lambda: 1  # the simulator's subscription
+        a.cmd_pub.publish = lambda data, i=a.agent_id, a=a: commands[i].append(
+            (a.core.stepped_tick, decode_twist(data)[0] == 0.0 and decode_twist(data)[5] == 0.0))
+    sc = agents[0].scenario
+    dt_ns = int(sc.control.dt * 1e9)
+    t0 = agents[0].get_clock().now().nanoseconds
+    try:
+        for a in agents:
+            a._on_goal(formation_to_msg(sc.formation, sc.control.dt, t0))
+
+        def pose(i: int, tick: int, lost: bool = False) -> None:
+            stamp = t0 + tick * dt_ns
+            data = (serialize_message(lost_pose_msg(stamp)) if lost
+                    else pose_to_bytes(np.array([0.3 + 0.2 * i, 0.4, 0.3]), stamp))
+            if i == 0:
+                agents[1]._on_pose(0, data)  # the owner's handler last, as PackedAgents hands a shared topic out
+            agents[i]._on_pose(i, data)
+
+        for tick in (0, 1):
+            pose(0, tick)
+            pose(1, tick)
+        assert [t for t, _ in commands[0]] == [t for t, _ in commands[1]] == [0, 1]
+        assert commands[0][-1] == commands[1][-1] == (1, False)  # the law's commands
+        pose(0, 2)
+        assert len(commands[0]) == 2 and pack.observations.waiting  # 0 waits for 1's pose
+        pose(1, 2, lost=True)
+        assert commands[0][-1] == (2, False) and commands[1][-1] == (2, True)
+        assert not pack.observations.waiting and not pack.steps.waiting
+        pose(0, 3, lost=True)
+        pose(1, 3)
+        assert commands[0][-1] == (3, True) and commands[1][-1] == (3, True)
+        assert not pack.observations.waiting and not pack.steps.waiting
+    finally:
+        for a in agents:
+            a.destroy_node()
