@@ -467,13 +467,14 @@ class AgentNode(Node):
         except (InputError, ValueError) as exc:
             self.get_logger().error(f'dropped a pose of agent {agent}: {exc}', throttle_duration_sec=5.0)
             return
-        if own and (inputs is not None or not lockstep):
-            if inputs is not None:
-                self._pack.offer_observation(self, inputs)
+        if inputs is not None:
+            self._pack.offer_observation(self, inputs)
+            return
+        if own and not lockstep:
             return
         if out is not None:
             self.state_pub.publish(state_to_bytes(self.agent_id, out))
-        if self.mode == 'lockstep':
+        if lockstep:
             self._try_lockstep()
 
     def step_observed(self) -> None:
