@@ -59,16 +59,19 @@ def test_agents_of_one_process_subscribe_to_a_topic_they_share_once(scenario_pat
 
 def test_free_running_agents_that_know_their_pack_take_a_packed_neighbours_pose_with_its_own(tmp_path, context):
     """Free-running, a neighbour's poses are queued deeper than the own: without the pack's members a packed
-    neighbour's pose topic is subscribed twice, with them once, at the depth of its owner's."""
+    neighbour's pose topic is subscribed twice, with them once, at the depth of its owner's; and a packed
+    neighbour's state topic not at all (its states are handed over in the process)."""
     sc = load_scenario(SCENARIOS / 'paper_static.yaml', ['run.mode=free'])
     path = tmp_path / 'scenario.yaml'
     path.write_text(dump(dict(sc.raw)))
-    counts, depths = {}, {}
+    counts, depths, states = {}, {}, {}
     for members in ((), (1, 2, 3)):
         pack = PackedAgents(members)
         nodes = [AgentNode(i, str(path), context=context, pack=pack) for i in (1, 2, 3)]
         try:
             counts[members] = pack.subscriptions
+            states[members] = sorted(sub.topic_name for n in nodes for sub in n.subscriptions
+                                     if sub.topic_name.endswith('/state'))
             depths[members] = sorted((sub.topic_name, sub.qos_profile.depth) for n in nodes for sub in n.subscriptions
                                      if sub.topic_name.endswith('/pose'))
         finally:
@@ -76,7 +79,8 @@ def test_free_running_agents_that_know_their_pack_take_a_packed_neighbours_pose_
                 node.destroy_node()
     topics = {'/agent_0/pose', '/agent_1/pose', '/agent_2/pose', '/agent_3/pose',
               '/agent_0/state', '/agent_1/state', '/agent_2/state'}
-    assert counts == {(): len(topics) + 2, (1, 2, 3): len(topics)}  # agents 1 and 2 are observed in the pack
+    assert counts == {(): len(topics) + 2, (1, 2, 3): len(topics) - 2}  # agents 1 and 2 are observed in the pack
+    assert states == {(): ['/agent_0/state', '/agent_1/state', '/agent_2/state'], (1, 2, 3): ['/agent_0/state']}
     own, deep = 1, 5  # the own pose's depth, a neighbour's
     assert depths[()] == [('/agent_0/pose', deep), ('/agent_1/pose', own), ('/agent_1/pose', deep),
                           ('/agent_2/pose', own), ('/agent_2/pose', deep), ('/agent_3/pose', own)]
@@ -349,7 +353,8 @@ def test_the_dds_copy_of_a_state_handed_over_in_process_is_dropped_even_when_it_
 def test_a_lockstep_pack_does_not_wait_for_a_lost_own_pose_and_stops_the_robots_concerned(tmp_path, context):
     """Lock-step agents 0 and 1 (1 observes 0) packed, fed by calling their handlers. The camera loses robot 1
     in tick 2: agent 0's observation and step do not wait for it, and 1 commands a stop. It loses robot 0 in
-    tick 3: 0 stops, and so does 1, which does not see its neighbour."""
+    tick 3: 0 stops, and so does 1, which does not see its neighbour; 1 still gets the state 0 publishes
+    again with tick 3 (from the pack, which does not subscribe to a member's state topic)."""
     pack = PackedAgents((0, 1))
     agents = [AgentNode(i, str(SCENARIOS / 'paper_static.yaml'), context=context, pack=pack,
                         parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1)]
@@ -360,6 +365,10 @@ def test_a_lockstep_pack_does_not_wait_for_a_lost_own_pose_and_stops_the_robots_
         a.cmd_pub.get_subscription_count = lambda: 1  # the simulator's subscription
         a.cmd_pub.publish = lambda data, i=a.agent_id, a=a: commands[i].append(
             (a.core.stepped_tick, decode_twist(data)[0] == 0.0 and decode_twist(data)[5] == 0.0))
+    states_heard: list[int] = []  # the ticks of the states of 0 that 1 takes
+    on_state = agents[1]._on_state
+    agents[1]._on_state = lambda agent, data: (states_heard.append(decode_agent_state(data).tick),
+                                               on_state(agent, data))
     sc = agents[0].scenario
     dt_ns = int(sc.control.dt * 1e9)
     t0 = agents[0].get_clock().now().nanoseconds
@@ -389,6 +398,8 @@ def test_a_lockstep_pack_does_not_wait_for_a_lost_own_pose_and_stops_the_robots_
         pose(1, 3)
         assert commands[0][-1] == (3, True) and commands[1][-1] == (3, True)
         assert not pack.observations.waiting and not pack.steps.waiting
+        assert states_heard == [0, 1, 2, 3]
+        assert agents[1].subscriptions and not [s for s in agents[1].subscriptions if s.topic_name.endswith('/state')]
     finally:
         for a in agents:
             a.destroy_node()

@@ -112,6 +112,8 @@ class PackedAgents:
       (bench/scale.py, alternated; README.md). A lost own pose is not waited for.
     - Free-running, a packed neighbour's pose topic is subscribed with its owner's QoS (``members``: one
       subscription where there were two of different depths).
+    - A member's state topic is not subscribed by a pack that knows its ``members``: the members observing
+      it get every state in the process (:meth:`hand_over_state`), before it is published.
 
     A node made without one gets its own (a pack of one: the same code).
     """
@@ -124,6 +126,7 @@ class PackedAgents:
         self._handlers: dict[tuple[str, tuple[Any, ...]], list[Callable[[bytes], None]]] = {}
         self._by_topic: dict[str, list[tuple[str, tuple[Any, ...]]]] = {}
         self._owned: set[tuple[str, tuple[Any, ...]]] = set()  # pose topics with their owner's handler (last)
+        self._subscribed: set[tuple[str, tuple[Any, ...]]] = set()  # the topics subscribed over DDS
         # The states handed over in-process whose DDS copies have not come back yet: as many as the topic's
         # queue holds (a late process takes a copy after the next ones were handed over), and a few more.
         self._handed: dict[tuple[str, tuple[Any, ...]], deque[bytes]] = {}
@@ -135,21 +138,27 @@ class PackedAgents:
         self._watched: list[AgentNode] = []
 
     def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
-                  qos_profile: Any, owner: bool = False) -> None:
+                  qos_profile: Any, owner: bool = False, local: bool = False) -> None:
         """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` if no node of this process has yet.
 
         ``owner``: the handler of the agent whose own pose the topic is; it runs after the others', so that a
         packed observer has stored the pose before the owner's completes the tick's observation (and its
-        step, which pairs the owner's state with that pose)."""
+        step, which pairs the owner's state with that pose).
+        ``local``: a member's state topic. Every state a member publishes is first handed over in the
+        process (:meth:`hand_over_state`), so the topic is not subscribed over DDS: its copies came back
+        only to be dropped (free-running N = 64 in two packs of 32: 32 copies a tick in each pack)."""
         key = (topic, (qos_profile.history, qos_profile.depth, qos_profile.reliability, qos_profile.durability))
         handlers = self._handlers.get(key)
         if owner:
             self._owned.add(key)
         if handlers is not None:
             handlers.insert(len(handlers) - (key in self._owned and not owner), handler)
+        else:
+            handlers = self._handlers[key] = [handler]
+            self._by_topic.setdefault(topic, []).append(key)
+        if local or key in self._subscribed:
             return
-        handlers = self._handlers[key] = [handler]
-        self._by_topic.setdefault(topic, []).append(key)
+        self._subscribed.add(key)
 
         def hand_out(data: bytes) -> None:
             handed = self._handed.get(key)
@@ -163,20 +172,21 @@ class PackedAgents:
                                  event_callbacks=qos.no_sub_events(), raw=True)
 
     def hand_over_state(self, node: AgentNode, data: bytes) -> None:
-        """Hand ``node``'s state at once to the members that observe it (free-running), as if it had come
-        back from DDS; the copy that does come back, once ``node`` has published it, is dropped. A member's
-        step can then use its packed neighbours' states of this tick, as it could when each own pose was a
-        callback of its own (the state of a member handled earlier in the burst often came back before the
-        next one)."""
+        """Hand ``node``'s state, before it is published, at once to the members that observe it, as if it
+        had come from DDS (where the pack does not know its members, the copy that does come back is
+        dropped). A member's step can then use its packed neighbours' states of this tick, as it could when
+        each own pose was a callback of its own (the state of a member handled earlier in the burst often
+        came back before the next one)."""
         for key in self._by_topic.get(names.state_topic(node.agent_id), ()):
-            self._handed.setdefault(key, deque(maxlen=key[1][1] + 2)).append(data)  # key[1][1]: the QoS depth
+            if key in self._subscribed:
+                self._handed.setdefault(key, deque(maxlen=key[1][1] + 2)).append(data)  # key[1][1]: the QoS depth
             for each in self._handlers[key]:
                 each(data)
 
     @property
     def subscriptions(self) -> int:
-        """Topics subscribed (with distinct QoS)."""
-        return len(self._handlers)
+        """Topics subscribed over DDS (with distinct QoS)."""
+        return len(self._subscribed)
 
     def expect_publishers(self, node: Node, expected: dict[str, set[str]], on_stranger: Callable[[str], None]) -> None:
         """Once a second, compare each topic's publishers with the allowed full node names of ``expected``;
@@ -359,7 +369,8 @@ class AgentNode(Node):
                                  owner=agent == self.agent_id)
         for agent in self.neighbours:
             self._pack.subscribe(self, AgentState, names.state_topic(agent),
-                                 lambda msg, a=agent: self._on_state(a, msg), neighbour_qos)
+                                 lambda msg, a=agent: self._on_state(a, msg), neighbour_qos,
+                                 local=agent in self._pack.members)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
         self.safety = self.scenario.safety if self.scenario.safety.kind is not SafetyKind.NONE else None
@@ -473,7 +484,9 @@ class AgentNode(Node):
         if own and not lockstep:
             return
         if out is not None:
-            self.state_pub.publish(state_to_bytes(self.agent_id, out))
+            data = state_to_bytes(self.agent_id, out)
+            self._pack.hand_over_state(self, data)
+            self.state_pub.publish(data)
         if lockstep:
             self._try_lockstep()
 
