@@ -360,8 +360,9 @@ def test_a_lockstep_pack_does_not_wait_for_a_lost_own_pose_and_stops_the_robots_
                         parameter_overrides=[Parameter('check_publishers', value=False)]) for i in (0, 1)]
     assert agents[0].mode == 'lockstep' and agents[1].neighbours == [0]
     commands: dict[int, list[tuple[int, bool]]] = {0: [], 1: []}  # (tick, a stop) of every command
-    for a in agents:  # agent 1 hears 0's state from the pack only (handed over in-process, as DDS would)
-        a.state_pub.publish = lambda data: None
+    published: dict[int, list[int]] = {0: [], 1: []}  # the ticks of the states each publishes
+    for a in agents:  # agent 1 hears 0's state from the pack only (handed over in-process)
+        a.state_pub.publish = lambda data, i=a.agent_id: published[i].append(decode_agent_state(data).tick)
         a.cmd_pub.get_subscription_count = lambda: 1  # the simulator's subscription
         a.cmd_pub.publish = lambda data, i=a.agent_id, a=a: commands[i].append(
             (a.core.stepped_tick, decode_twist(data)[0] == 0.0 and decode_twist(data)[5] == 0.0))
@@ -399,6 +400,7 @@ def test_a_lockstep_pack_does_not_wait_for_a_lost_own_pose_and_stops_the_robots_
         assert commands[0][-1] == (3, True) and commands[1][-1] == (3, True)
         assert not pack.observations.waiting and not pack.steps.waiting
         assert states_heard == [0, 1, 2, 3]
+        assert published[0] == [0, 1, 2, 3]  # the state of tick 3 republished (lost pose) goes out too
         assert agents[1].subscriptions and not [s for s in agents[1].subscriptions if s.topic_name.endswith('/state')]
     finally:
         for a in agents:

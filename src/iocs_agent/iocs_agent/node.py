@@ -22,7 +22,8 @@ own ``/agent_<i>/nearby`` (robots within the sensing radius, from the pose sourc
 ``agent_<i>/base_link``) and ``/agent_<i>/proximity`` (the bridge's IR points), never to another
 agent's sensing. Publishes ``state`` and ``cmd_vel`` in its namespace ``/agent_<i>``. Agents packed
 in one process (:mod:`iocs_agent.pack`) share a subscription of a topic that several of them observe,
-held by one of those (:class:`PackedAgents`).
+held by one of those, and take a packed neighbour's states in the process, not over DDS
+(:class:`PackedAgents`).
 """
 
 from __future__ import annotations
@@ -89,8 +90,9 @@ class PackedAgents:
     and the observations of their own poses.
 
     - A topic that several of them observe with the same QoS (a neighbour's pose or state, or the own
-      pose of one that another observes: lock-step, or free-running when the pack knows its ``members``)
-      is subscribed once, by the first of them, and every message is handed to each (the owner of a
+      pose of one that another observes: lock-step, or free-running when the pack knows its ``members``;
+      not a member's state topic when it knows them, see the last point) is subscribed once, by the first
+      of them, and every message is handed to each (the owner of a
       pose last): every node still subscribes only to its own and its neighbours' topics, all of them
       through one queue of that QoS's depth, and the process takes one copy, not one per agent.
     - The publishers of every input topic are checked in one round a second, one graph query per topic
@@ -139,7 +141,8 @@ class PackedAgents:
 
     def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
                   qos_profile: Any, owner: bool = False, local: bool = False) -> None:
-        """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` if no node of this process has yet.
+        """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` unless ``local`` or a node of this
+        process has already.
 
         ``owner``: the handler of the agent whose own pose the topic is; it runs after the others', so that a
         packed observer has stored the pose before the owner's completes the tick's observation (and its
