@@ -125,6 +125,8 @@ class PackedAgents:
 
     def __init__(self, members: Iterable[int] = ()) -> None:
         self.members = frozenset(members)  # the agent ids of the pack, if known before its nodes are made
+        # Not subscribed over DDS: every state a member publishes is handed over first (hand_over_state).
+        self._member_states = frozenset(names.state_topic(m) for m in self.members)
         self._handlers: dict[tuple[str, tuple[Any, ...]], list[Callable[[bytes], None]]] = {}
         self._by_topic: dict[str, list[tuple[str, tuple[Any, ...]]]] = {}
         self._owned: set[tuple[str, tuple[Any, ...]]] = set()  # pose topics with their owner's handler (last)
@@ -140,16 +142,17 @@ class PackedAgents:
         self._watched: list[AgentNode] = []
 
     def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
-                  qos_profile: Any, owner: bool = False, local: bool = False) -> None:
-        """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` unless ``local`` or a node of this
-        process has already.
+                  qos_profile: Any, owner: bool = False) -> None:
+        """Hand ``topic``'s raw messages to ``handler``; subscribe on ``node`` unless a node of this process
+        has already, or ``topic`` is a member's state topic.
 
         ``owner``: the handler of the agent whose own pose the topic is; it runs after the others', so that a
         packed observer has stored the pose before the owner's completes the tick's observation (and its
         step, which pairs the owner's state with that pose).
-        ``local``: a member's state topic. Every state a member publishes is first handed over in the
-        process (:meth:`hand_over_state`), so the topic is not subscribed over DDS: its copies came back
-        only to be dropped (free-running N = 64 in two packs of 32: 32 copies a tick in each pack)."""
+        A member's state topic (the pack knows its ``members``): every state a member publishes is first
+        handed over in the process (:meth:`hand_over_state`), so the topic is not subscribed over DDS: its
+        copies came back only to be dropped (free-running N = 64 in two packs of 32: 32 copies a tick in
+        each pack)."""
         key = (topic, (qos_profile.history, qos_profile.depth, qos_profile.reliability, qos_profile.durability))
         handlers = self._handlers.get(key)
         if owner:
@@ -159,7 +162,7 @@ class PackedAgents:
         else:
             handlers = self._handlers[key] = [handler]
             self._by_topic.setdefault(topic, []).append(key)
-        if local or key in self._subscribed:
+        if topic in self._member_states or key in self._subscribed:
             return
         self._subscribed.add(key)
 
@@ -372,8 +375,7 @@ class AgentNode(Node):
                                  owner=agent == self.agent_id)
         for agent in self.neighbours:
             self._pack.subscribe(self, AgentState, names.state_topic(agent),
-                                 lambda msg, a=agent: self._on_state(a, msg), neighbour_qos,
-                                 local=agent in self._pack.members)
+                                 lambda msg, a=agent: self._on_state(a, msg), neighbour_qos)
         self.create_subscription(FormationGoal, names.GOAL_TOPIC, self._on_goal, qos.GOAL_QOS,
                                  event_callbacks=sub_events)
         self.safety = self.scenario.safety if self.scenario.safety.kind is not SafetyKind.NONE else None
