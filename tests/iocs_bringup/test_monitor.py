@@ -1,17 +1,18 @@
-"""The orchestrator's monitor takes the poses as CDR bytes: true poses feed the tracker, input poses
-mark an agent as heard, and what is not a pose (or a "lost" report) marks nothing."""
+"""The orchestrator's monitor takes the poses as CDR bytes: true poses (one topic per agent, or the
+simulator's one array a tick) feed the tracker, input poses mark an agent as heard, and what is not a
+pose (or a "lost" report, or an array of another size) marks nothing."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from conftest import spin_until
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import formation_to_msg, lost_pose_msg, pose_to_bytes
+from iocs_agent.conversions import formation_to_msg, lost_pose_msg, points_to_bytes, pose_to_bytes
 from iocs_agent.formation import Formation, Phase, two_predecessor_graph
 from iocs_agent.law import ControlParams
 from iocs_agent.scenario import Arena
@@ -25,10 +26,10 @@ DESIRED = np.array([[0.4, 0.5], [0.7, 0.5]])
 TRUTH = [f'/sim/truth/agent_{i}/pose' for i in range(2)]
 
 
-def monitor(context, truth=TRUTH) -> MonitorNode:
+def monitor(context, truth=TRUTH, truth_array='') -> MonitorNode:
     formation = Formation(2, two_predecessor_graph(2), (Phase(0, DESIRED),))
     tracker = ConvergenceTracker(formation, ControlParams(dt=DT), 0.015, 100, Arena(1.2, 1.0))
-    return MonitorNode(tracker, 'free', truth, context=context)
+    return MonitorNode(tracker, 'free', truth, truth_array, context=context)
 
 
 def test_input_poses_that_are_not_poses_or_say_lost_mark_no_agent_as_heard(context):
@@ -80,6 +81,38 @@ def test_true_poses_arrive_as_bytes_over_dds_and_complete_the_trackers_ticks(con
         assert spin_until(executor, lambda: m.newest_ticks == {0: 4, 1: 4}, 120.0), m.newest_ticks
         assert m.tracker.last is not None and m.tracker.last.tick == 4  # both ticks complete, in order
         assert m.last_pose_time == {}  # the inputs are other topics here (as with a camera)
+    finally:
+        executor.shutdown()
+        source.destroy_node()
+        m.destroy_node()
+
+
+def test_the_simulators_array_of_true_poses_feeds_the_tracker_instead_of_the_truth_topics(context):
+    """One PoseArray a tick (agent order) over DDS; the per-agent truth topics are then not subscribed, and
+    an array of another size or bytes that are no array are refused whole."""
+    m = monitor(context, truth=[names.pose_topic(i) for i in range(2)], truth_array=names.TRUTH_ARRAY_TOPIC)
+    source = Node('pose_source', context=context)
+    executor = make_executor('events', context=context)
+    try:
+        assert {sub.topic_name for sub in m.subscriptions} == {names.GOAL_TOPIC, names.TRUTH_ARRAY_TOPIC}
+        goal_pub = source.create_publisher(FormationGoal, names.GOAL_TOPIC, qos.GOAL_QOS)
+        pub = source.create_publisher(PoseArray, names.TRUTH_ARRAY_TOPIC, qos.publisher_qos('free'))
+        executor.add_node(m)
+        executor.add_node(source)
+        goal_stamp = 5_000_000_000
+        goal_pub.publish(formation_to_msg(m.tracker.formation, DT, goal_stamp))
+        assert spin_until(executor, lambda: m.goal_stamp_ns == goal_stamp and pub.get_subscription_count(), 120.0)
+        poses = np.array([[*DESIRED[0], 0.0], [*DESIRED[1], 0.0]])
+        pub.publish(points_to_bytes(poses[:1], goal_stamp + int(2 * DT * 1e9), names.WORLD_FRAME))  # 1 of 2
+        pub.publish(b'\x00\x01\x00\x00 not an array')
+        for tick in (3, 4):
+            pub.publish(points_to_bytes(poses, goal_stamp + int(tick * DT * 1e9), names.WORLD_FRAME))
+        assert spin_until(executor, lambda: m.newest_ticks == {0: 4, 1: 4}, 120.0), m.newest_ticks
+        assert m.received == 4 and m.handled == 5  # two arrays of two agents taken, two refused
+        assert m.tracker.last is not None and m.tracker.last.tick == 4
+        assert m.tracker.last.poses == pytest.approx(poses)
+        assert m.tracker.converged_tick == 3  # the first complete tick, and in the box
+        assert sorted(m.last_pose_time) == [0, 1]  # the simulator's poses are the agents' inputs here
     finally:
         executor.shutdown()
         source.destroy_node()

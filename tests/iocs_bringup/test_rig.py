@@ -36,6 +36,7 @@ def test_sim_rig_has_the_referee_the_sim_the_agents_and_the_recorder():
     assert {(p.node, p.namespace) for p in rig.processes if p.role == 'agent'} == {
         ('iocs_agent', f'/agent_{i}') for i in range(4)}
     assert rig.truth_topics == tuple(f'/agent_{i}/pose' for i in range(4))
+    assert rig.truth_array == '/sim/poses' and rig.publishers['/sim/poses'] == {'/iocs_sim'}
     assert rig.publishers['/agent_2/pose'] == {'/iocs_sim'}
     assert rig.publishers['/agent_2/cmd_vel'] == {'/agent_2/iocs_agent'}
     assert rig.publishers['/formation_goal'] == {'/iocs_referee'}
@@ -50,6 +51,7 @@ def test_camera_rig_judges_on_the_truth_and_lets_only_the_vision_node_publish_po
     rig = rig_for(scenario_of(backend), backend, RigOptions(RUN, camera=camera))
     assert rig.backend == 'sim+camera' and rig.camera
     assert rig.truth_topics == tuple(f'/sim/truth/agent_{i}/pose' for i in range(4))
+    assert rig.truth_array == '/sim/poses' and rig.publishers['/sim/poses'] == {'/iocs_sim'}
     assert rig.publishers['/agent_0/pose'] == {'/iocs_vision'}
     assert rig.publishers['/sim/truth/agent_0/pose'] == {'/iocs_sim'}
     assert {'/sim/truth/agent_1/pose', '/vision/diagnostics'} <= set(rig.record_topics)
@@ -105,6 +107,7 @@ def test_emulated_robots_seen_through_the_camera_are_the_whole_hardware_path():
     robots = rig.by_role('pose_source')[0]
     assert robots.parameters['pose_prefix'] == '/sim/truth' and robots.parameters['seed'] == 3
     assert rig.truth_topics == tuple(f'/sim/truth/agent_{i}/pose' for i in range(4))
+    assert rig.truth_array == ''  # the emulated robots publish one true pose per topic
     assert rig.publishers['/sim/truth/agent_2/pose'] == {'/iocs_emulated_robots'}
     assert rig.publishers['/agent_2/pose'] == {'/iocs_vision'} and rig.camera
     assert '/agent_2/odom' in rig.record_topics and '/sim/truth/agent_2/pose' in rig.record_topics

@@ -1,15 +1,18 @@
-"""The simulator node with real rclpy: lock-step ticking and the free-running command timeout."""
+"""The simulator node with real rclpy: lock-step ticking, the free-running command timeout, and the
+true poses of a tick in one array."""
 
 import time
 
 import numpy as np
 import pytest
 import rclpy
-from geometry_msgs.msg import Twist
+from conftest import spin_until
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
+from iocs_agent.conversions import msg_to_points, msg_to_pose, stamp_to_ns
 from iocs_bringup.referee import RefereeNode
 from iocs_sim.node import SimNode
 
@@ -89,3 +92,33 @@ def test_free_running_robot_stops_after_the_command_timeout(graph, scenario_path
     spin_for(executor, 0.3)
     assert np.array_equal(sim.poses[0], still)
     assert sim.tick >= 40  # the clock kept running
+
+
+def test_each_tick_the_true_poses_also_go_out_in_one_array_in_agent_order(graph, scenario_path, tmp_path):
+    """The orchestrator's monitor takes ``/sim/poses`` instead of every pose topic: the same poses, stamp and order."""
+    scenario = tmp_path / 's.yaml'
+    scenario.write_text(scenario_path.read_text().replace('../', f'{scenario_path.parent.parent}/'))
+    sim, pubs, executor = start(graph, scenario, [])
+    ctx, nodes, _ = graph
+    listener = rclpy.create_node('listener', context=ctx)
+    nodes.append(listener)
+    executor.add_node(listener)
+    arrays: list[PoseArray] = []
+    poses: dict[int, list[PoseStamped]] = {i: [] for i in range(4)}
+    listener.create_subscription(PoseArray, names.TRUTH_ARRAY_TOPIC, arrays.append, qos.subscriber_qos('lockstep'))
+    for i in range(4):
+        listener.create_subscription(PoseStamped, names.pose_topic(i), poses[i].append, qos.subscriber_qos('lockstep'))
+    assert spin_until(executor, lambda: sim.truth_array_pub.get_subscription_count() == 1 and all(
+        pub.get_subscription_count() == 1 for pub in sim.pose_pubs), 120.0)
+    for i, pub in enumerate(pubs):  # tick 0 -> 1, every robot differently
+        pub.publish(twist(0.05 * (i + 1), 0.5 * i))
+    assert spin_until(executor, lambda: sim.tick == 1 and any(
+        stamp_to_ns(a.header.stamp) == sim.t0_ns + sim.dt_ns for a in arrays), 120.0)
+    array = next(a for a in arrays if stamp_to_ns(a.header.stamp) == sim.t0_ns + sim.dt_ns)
+    assert array.header.frame_id == names.WORLD_FRAME
+    np.testing.assert_allclose(msg_to_points(array, names.WORLD_FRAME), sim.poses, atol=1e-12)
+    assert spin_until(executor, lambda: all(any(stamp_to_ns(m.header.stamp) == sim.t0_ns + sim.dt_ns for m in poses[i])
+                                            for i in range(4)), 120.0)
+    for i in range(4):
+        mine = next(m for m in poses[i] if stamp_to_ns(m.header.stamp) == sim.t0_ns + sim.dt_ns)
+        np.testing.assert_allclose(msg_to_pose(mine), sim.poses[i], atol=1e-12)

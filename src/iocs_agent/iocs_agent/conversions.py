@@ -138,7 +138,8 @@ MAX_SENSED = 256
 
 
 def points_to_msg(points: FloatArray, stamp_ns: int, frame: str) -> PoseArray:
-    """Sensed things (M, 3) as ``(x [m], y [m], heading [rad])`` in ``frame`` (a body frame) as PoseArray."""
+    """Sensed things (M, 3) as ``(x [m], y [m], heading [rad])`` in ``frame`` (a body frame; the world frame
+    for the simulator's true poses of a tick, ``/sim/poses``) as PoseArray."""
     msg = PoseArray()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame

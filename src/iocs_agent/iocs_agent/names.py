@@ -25,6 +25,9 @@ WORLD_FRAME = 'world'
 # frame_id of a pose message that says "this robot is not in this frame" (lock-step through a camera)
 LOST_FRAME = 'lost'
 TRUTH_PREFIX = '/sim/truth'  # the simulator's true poses when a rendered camera + vision node publish the poses
+# Every robot's true pose of one tick in one PoseArray (world frame, agent order), from the simulator:
+# the orchestrator's monitor takes one message a tick instead of one per robot.
+TRUTH_ARRAY_TOPIC = '/sim/poses'
 VISION_DIAGNOSTICS = '/vision/diagnostics'
 DIAGNOSTICS = '/diagnostics'
 CAMERA_IMAGE = '/camera/image_raw'

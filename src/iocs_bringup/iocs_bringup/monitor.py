@@ -3,7 +3,9 @@ system, and watches what the agents receive.
 
 Convergence is judged on the rig's *truth* topics (the simulator's or emulator's true poses where
 they exist, else the pose source's), never on whatever else appears on the agents' pose topics; the
-agents' own pose topics are watched too, so that a robot the camera lost is named.
+agents' own pose topics are watched too, so that a robot the camera lost is named. Where the simulator
+sends every true pose of a tick in one message (the rig's ``truth_array``), that message is taken
+instead of one per robot: at 64 robots and 50 Hz, 50 messages a second instead of 3200.
 """
 
 from __future__ import annotations
@@ -12,23 +14,32 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.node import Node
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import is_lost, msg_to_formation, msg_to_pose, pose_fields, stamp_to_ns
+from iocs_agent.conversions import (
+    is_lost,
+    msg_to_formation,
+    msg_to_points,
+    msg_to_pose,
+    points_fields,
+    pose_fields,
+    stamp_to_ns,
+)
 from iocs_agent.runtime import tick_of_stamp
-from iocs_bringup.tracker import ConvergenceTracker
+from iocs_bringup.tracker import ConvergenceTracker, FloatArray
 from iocs_msgs.msg import FormationGoal
 
 LATE_TICKS = 1000  # poses this many ticks after the last are still taken (free-running skips ticks near the end)
 
 
 class MonitorNode(Node):
-    """Feeds a tracker from the truth topics (one per agent) and notes when each agent's input poses arrive."""
+    """Feeds a tracker from the truth topics (one per agent, or ``truth_array``: one PoseArray of every
+    agent's true pose a tick) and notes when each agent's input poses arrive."""
 
     def __init__(self, tracker: ConvergenceTracker, mode: str, truth_topics: Sequence[str] | None = None,
-                 **node_kwargs: Any) -> None:
+                 truth_array: str = '', **node_kwargs: Any) -> None:
         super().__init__(names.MONITOR_NODE, **node_kwargs)
         n = tracker.formation.num_agents
         self.tracker = tracker
@@ -48,7 +59,10 @@ class MonitorNode(Node):
         pose_qos.depth = 1000
         # Raw: every pose of every agent comes here; rclpy's message objects cost this process more than
         # the tracker (bench/scale.py: the orchestrator took a third of a core at N = 64, free-running).
-        for i, topic in enumerate(truth):
+        if truth_array:
+            self.create_subscription(PoseArray, truth_array, self._on_truth_array, pose_qos, event_callbacks=events,
+                                     raw=True)
+        for i, topic in enumerate(truth if not truth_array else ()):
             self.create_subscription(PoseStamped, topic, lambda data, i=i: self._on_truth(i, data), pose_qos,
                                      event_callbacks=events, raw=True)
         for i in range(n):
@@ -109,7 +123,34 @@ class MonitorNode(Node):
         except ValueError as exc:
             self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
             return
-        tick = tick_of_stamp(msg.stamp_ns, self.goal_stamp_ns, self.tracker.control.dt)
+        self._track(agent, msg.stamp_ns, pose)
+
+    def _on_truth_array(self, data: bytes) -> None:
+        """Every agent's true pose of one tick (agent order, world frame), as the CDR bytes of a PoseArray."""
+        self.handled += 1
+        n = self.tracker.formation.num_agents
+        try:
+            fields = points_fields(data)
+            poses = msg_to_points(fields, names.WORLD_FRAME)
+        except ValueError as exc:
+            self.get_logger().error(f'ignoring true poses: {exc}', throttle_duration_sec=5.0)
+            return
+        if len(poses) != n:
+            self.get_logger().error(f'ignoring true poses of {len(poses)} agents (the run has {n})',
+                                    throttle_duration_sec=5.0)
+            return
+        self.last_truth_time = time.monotonic()
+        self.received += n
+        for agent in range(n):
+            if self._inputs_are_truth:
+                self._on_input(agent)
+            if self.goal_stamp_ns is not None:
+                self._track(agent, fields.stamp_ns, poses[agent])
+
+    def _track(self, agent: int, stamp_ns: int, pose: FloatArray) -> None:
+        """Feed the tracker one true pose (world frame, SI) stamped ``stamp_ns``, once the goal is known."""
+        assert self.goal_stamp_ns is not None
+        tick = tick_of_stamp(stamp_ns, self.goal_stamp_ns, self.tracker.control.dt)
         if tick < 0:  # taken before the start: a camera that runs before the run does
             return
         if tick > self.tracker.last_start + self.tracker.max_ticks + LATE_TICKS:

@@ -383,7 +383,8 @@ class _Execution:
             _check_process_discovery(monitor_env.get('ROS_DISCOVERY_SERVER'))
             with scoped_environment(monitor_env):
                 rclpy.init(context=context, domain_id=self.domain, signal_handler_options=SignalHandlerOptions.NO)
-                monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, context=context)
+                monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, self.rig.truth_array,
+                                      context=context)
             self._publishers = PublisherWatch(monitor)
             # The lean executor: the monitor takes every pose of every agent (at N = 64, free-running, it cost
             # this process 0.29 core on rclpy's single-threaded executor, 0.17 on the events executor).

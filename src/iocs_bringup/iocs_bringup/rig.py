@@ -117,6 +117,8 @@ class Rig:
         publishers: topic -> the fully qualified names of the only nodes allowed to publish it.
         truth_topics: per agent, the pose topic that tells where the robot really is (the simulator's
             or the emulator's truth where one exists, else the pose source's), judged by the monitor.
+        truth_array: the topic carrying the same true poses of a tick in one PoseArray (the simulator's
+            ``/sim/poses``), which the monitor then takes instead of ``truth_topics``; empty: none.
         camera: a vision node measures the poses (progress hints name the camera when poses stop).
         remote: nodes of the run that another machine starts (``iocs host``): waited for, not started.
         discovery: ``simple``, ``server`` (the run starts a discovery server) or ``external`` (someone
@@ -128,6 +130,7 @@ class Rig:
     record_topics: dict[str, str]
     publishers: dict[str, frozenset[str]]
     truth_topics: tuple[str, ...]
+    truth_array: str = ''
     camera: bool = False
     remote: tuple[ProcessSpec, ...] = ()
     discovery: str = 'simple'
@@ -219,6 +222,7 @@ class _Builder:
         self.record: dict[str, str] = {}
         self.publishers: dict[str, set[str]] = {}
         self.truth: list[str] = [names.pose_topic(i) for i in range(self.n)]
+        self.truth_array = ''
         self.camera = False
         self.remote: list[ProcessSpec] = []
 
@@ -241,8 +245,8 @@ class _Builder:
 
     def rig(self, backend: str) -> Rig:
         return Rig(backend, tuple(self.processes), dict(self.record),
-                   {t: frozenset(p) for t, p in self.publishers.items()}, tuple(self.truth), self.camera,
-                   tuple(self.remote))
+                   {t: frozenset(p) for t, p in self.publishers.items()}, tuple(self.truth), self.truth_array,
+                   self.camera, tuple(self.remote))
 
 
 def _pose_topics(n: int) -> tuple[str, ...]:
@@ -252,15 +256,17 @@ def _pose_topics(n: int) -> tuple[str, ...]:
 
 def _build_sim(b: _Builder) -> None:
     b.add(ProcessSpec('sim', 'iocs_sim.node', names.SIM_NODE, parameters=b.seed_parameters(), role='pose_source'),
-          publishes=(*_pose_topics(b.n), names.CLOCK_TOPIC))
+          publishes=(*_pose_topics(b.n), names.TRUTH_ARRAY_TOPIC, names.CLOCK_TOPIC))
+    b.truth_array = names.TRUTH_ARRAY_TOPIC
 
 
 def _build_sim_camera(b: _Builder) -> None:
     truth = tuple(names.truth_topic(i) for i in range(b.n))
     b.add(ProcessSpec('sim', 'iocs_sim.node', names.SIM_NODE,
                       parameters={**b.seed_parameters(), 'pose_prefix': names.TRUTH_PREFIX}, role='pose_source'),
-          publishes=(*truth, names.CLOCK_TOPIC))
+          publishes=(*truth, names.TRUTH_ARRAY_TOPIC, names.CLOCK_TOPIC))
     _add_rendered_camera(b)
+    b.truth_array = names.TRUTH_ARRAY_TOPIC
 
 
 def _add_rendered_camera(b: _Builder) -> None:

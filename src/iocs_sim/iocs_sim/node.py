@@ -1,7 +1,8 @@
 """The simulator node: unicycle robots and an ideal top-view camera, standing in for the hardware.
 
-Publishes every agent's ``/agent_<i>/pose`` (world frame, as the camera would) and, with the
-scenario's safety stage, its ``/agent_<i>/nearby`` (:mod:`iocs_agent.nearby`); subscribes to every
+Publishes every agent's ``/agent_<i>/pose`` (world frame, as the camera would), with the scenario's
+safety stage its ``/agent_<i>/nearby`` (:mod:`iocs_agent.nearby`), and after them all the true poses of
+the tick in one ``/sim/poses`` (a PoseArray in agent order, for the orchestrator's monitor); subscribes to every
 ``/agent_<i>/cmd_vel``. Starts when the referee's ``/formation_goal`` arrives (its stamp is tick 0)
 and once every agent's command publisher has matched. Robots move in :class:`iocs_sim.world.World`
 (the same step as the batch simulator's).
@@ -30,14 +31,21 @@ import sys
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped, Twist
+from geometry_msgs.msg import PoseArray, PoseStamped, Twist
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from iocs_agent import names, qos
-from iocs_agent.conversions import command_fields, msg_to_formation, ns_to_stamp, pose_to_bytes, stamp_to_ns
+from iocs_agent.conversions import (
+    command_fields,
+    msg_to_formation,
+    ns_to_stamp,
+    points_to_bytes,
+    pose_to_bytes,
+    stamp_to_ns,
+)
 from iocs_agent.graph import PublisherWatch
 from iocs_agent.nearby import NearbyPublishers
 from iocs_agent.runtime import tick_of_stamp
@@ -96,6 +104,8 @@ class SimNode(Node):
                                   event_callbacks=pub_events)
             for i in range(self.n)
         ]
+        self.truth_array_pub = self.create_publisher(PoseArray, names.TRUTH_ARRAY_TOPIC, qos.publisher_qos(self.mode),
+                                                     event_callbacks=pub_events)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK_TOPIC, qos.CLOCK_QOS, event_callbacks=pub_events)
         # Behind a camera the vision node senses; here only when these poses are the agents' inputs.
         self.nearby = NearbyPublishers(self, sc, enabled=not str(self.get_parameter('pose_prefix').value))
@@ -222,6 +232,7 @@ class SimNode(Node):
         self.nearby.publish(self.poses, stamp_ns)
         for pub, pose in zip(self.pose_pubs, self.poses, strict=True):
             pub.publish(pose_to_bytes(pose, stamp_ns))
+        self.truth_array_pub.publish(points_to_bytes(self.poses, stamp_ns, names.WORLD_FRAME))
 
 
 def main(args: list[str] | None = None) -> int:
