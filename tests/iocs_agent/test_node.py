@@ -405,3 +405,29 @@ def test_a_lockstep_pack_does_not_wait_for_a_lost_own_pose_and_stops_the_robots_
     finally:
         for a in agents:
             a.destroy_node()
+
+
+def test_a_pack_refuses_a_node_that_is_not_a_member_and_names_a_member_without_a_node(tmp_path, context, capfd):
+    """The pack does not subscribe to its members' state topics: a member without a node would leave the
+    members observing it without states (said at the first observation), and a node that is no member
+    would get its own states twice (refused when it is made)."""
+    pack = PackedAgents((0, 1))
+    with pytest.raises(ValueError, match=r'agent 2 is not one of the members of its pack \(0, 1\)'):
+        AgentNode(2, str(SCENARIOS / 'paper_static.yaml'), context=context, pack=pack,
+                  parameter_overrides=[Parameter('check_publishers', value=False)])
+    leader = AgentNode(0, str(SCENARIOS / 'paper_static.yaml'), context=context, pack=pack,
+                       parameter_overrides=[Parameter('check_publishers', value=False)])
+    try:
+        leader.state_pub.publish = lambda data: None
+        leader.cmd_pub.get_subscription_count = lambda: 1
+        leader.cmd_pub.publish = lambda data: None
+        sc = leader.scenario
+        t0 = leader.get_clock().now().nanoseconds
+        leader._on_goal(formation_to_msg(sc.formation, sc.control.dt, t0))
+        capfd.readouterr()
+        for tick in (0, 1):
+            leader._on_pose(0, pose_to_bytes(np.array([0.3, 0.4, 0.3]), t0 + tick * int(sc.control.dt * 1e9)))
+        said = capfd.readouterr().err
+        assert said.count('pack members without a node in this process: 1;') == 1, said
+    finally:
+        leader.destroy_node()

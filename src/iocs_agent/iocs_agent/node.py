@@ -140,6 +140,8 @@ class PackedAgents:
         self.observations = ObserveBatch()  # free-running: the members' own poses
         self._partial: Any = None  # the timer that ends a member's wait for the others (cancelled while none waits)
         self._watched: list[AgentNode] = []
+        self._joined: set[int] = set()  # the agent ids of the nodes made so far
+        self._members_checked = not self.members
 
     def subscribe(self, node: Node, msg_type: type, topic: str, handler: Callable[[bytes], None],
                   qos_profile: Any, owner: bool = False) -> None:
@@ -228,7 +230,16 @@ class PackedAgents:
     def join_steps(self, node: AgentNode, wait: float, observe: bool = False) -> None:
         """An agent whose law steps (and with ``observe`` its own poses' observations) are taken with the
         others'; they wait for it at most ``wait`` [s] (one timer for both batches: a batch that begins to
-        wait while the other does waits less)."""
+        wait while the other does waits less).
+
+        Raises:
+            ValueError: the pack knows its ``members`` and ``node``'s agent is not one of them (its state
+                would reach the packed observers twice, and a member without a node would starve them).
+        """
+        if self.members and node.agent_id not in self.members:
+            raise ValueError(f'agent {node.agent_id} is not one of the members of its pack '
+                             f'({", ".join(map(str, sorted(self.members)))})')
+        self._joined.add(node.agent_id)
         if self._partial is None:
             self._partial = node.create_timer(wait, self._flush_partial)
             self._partial.cancel()
@@ -281,6 +292,8 @@ class PackedAgents:
     def _deliver_states(self, states: list[tuple[AgentNode, StateOut]]) -> None:
         """Observed members: every state handed over first (each step then has its packed neighbours' of the
         tick), then the steps, then the states published (the commands do not wait for 32 publications)."""
+        if not self._members_checked and states:
+            self._check_members(states[0][0])
         handed: list[tuple[AgentNode, bytes]] = []
         for node, state in states:
             if not node.intruder:  # a guard: an intruder has left the batches
@@ -292,6 +305,15 @@ class PackedAgents:
         for node, data in handed:
             node.state_pub.publish(data)
         self._disarm()
+
+    def _check_members(self, node: AgentNode) -> None:
+        """At the first observation: a member without a node in the process is said once (its state topic
+        is not subscribed, so the members observing it never get its states)."""
+        self._members_checked = True
+        missing = sorted(self.members - self._joined)
+        if missing:
+            node.get_logger().error(f'pack members without a node in this process: {", ".join(map(str, missing))}; '
+                                    'the agents observing them get none of their states')
 
     def _deliver(self, commands: list[tuple[AgentNode, CommandOut]]) -> None:
         self._disarm()
