@@ -16,8 +16,11 @@ Sections (``--sections``, default all):
                that tick's pose, and its state of that tick), the same counting a command only
                if it reached the recorder before the simulator's next step ("before the next
                tick"), pose -> command latency p50/p99 (both arrivals at the recorder), tick ->
-               command (from the simulator's step), convergence, and the fraction of stop commands
-               before convergence (a stop on late inputs, or a robot parked early).
+               command (from the simulator's step), convergence, the fraction of stop commands
+               before convergence (a stop on late inputs, or a robot parked early), and the
+               simulator's own account (its log's last line, :meth:`iocs_sim.node.SimNode.
+               commanded_line`): the steps before which every agent's command was new (arrived
+               after the step before).
 ``executors``  the same workloads on every executor of ``iocs_agent.spin`` (``IOCS_EXECUTOR``):
                lock-step N = 4 packed, free-running N = 16 packed.
 
@@ -45,6 +48,7 @@ import yaml
 from iocs_agent.spin import EXECUTOR_ENV, EXECUTORS
 from iocs_bringup.bagread import extract_run, read_bag
 from iocs_bringup.orchestrator import RunResult, run
+from iocs_sim.node import parse_commanded
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 0.02
@@ -136,6 +140,8 @@ def free_running(scenario: Path, n: int, pack: int, seconds: float, executor: st
     with tempfile.TemporaryDirectory() as out:
         r = _run(scenario, ['run.mode=free', f'run.max_ticks={ticks}'], out, executor, pack=pack)
         data = extract_run(read_bag(r.bag_path)) if r.bag_path and Path(r.bag_path).exists() else None
+        sim_log = Path(r.run_dir) / 'logs' / 'sim.log'
+        commanded = parse_commanded(sim_log.read_text(errors='replace')) if sim_log.exists() else None
     cpu = run_cpu(r)
     agent_cpu = sum(v for k, v in cpu.items() if k.startswith('agent'))
     row: dict[str, Any] = {
@@ -146,6 +152,10 @@ def free_running(scenario: Path, n: int, pack: int, seconds: float, executor: st
         'core_by_process': {k: round(v / r.run_time, 3) for k, v in cpu.items()} if r.run_time else {}}
     if data is not None:
         row.update(tick_figures(data, r.converged_tick))
+    if commanded is not None:  # the simulator's own account: a new command of every robot before its step
+        every, steps, robot_fraction = commanded
+        row.update(sim_steps=steps, sim_every_agent_fraction=every / steps if steps else float('nan'),
+                   sim_agent_step_fraction=robot_fraction)
     return row
 
 
@@ -160,8 +170,9 @@ def tick_figures(data: Any, converged_tick: int | None = None) -> dict[str, Any]
     lets a command through up to the length of that burst after the simulator's next step, which
     moved the robot by the command before (and the command after overwrites it). ``every_agent_in_
     time_fraction``: the command reached the recorder before the next tick's stamp (the simulator's
-    clock when it stepped; the recorder's receive times are on the same system clock). It is a
-    stricter proxy, not the simulator's own account: the recorder can take a command before the
+    clock when it stepped; the recorder's receive times are on the same system clock: the times DDS
+    received the messages in the recorder's process, not when the recorder took them). It is a
+    stricter proxy, not the simulator's own account: the recorder can receive a command before the
     busy simulator does, and two late steps stamped into one tick leave only the later stamp.
     ``stamp_to_command_*``: from the simulator's step to the command at the recorder (the budget is
     one tick, 20 ms).
@@ -221,6 +232,9 @@ def _fmt(row: dict[str, Any]) -> str:
             f"before the next tick: every agent in {100 * r.get('every_agent_in_time_fraction', nan):.1f} % "
             f"(agent-ticks {100 * r.get('agent_tick_in_time_fraction', nan):.1f} %), tick -> command "
             f"p50 {r.get('stamp_to_command_p50_ms', nan):.1f} p99 {r.get('stamp_to_command_p99_ms', nan):.1f} ms; "
+            f"the simulator's own account: every agent's command new before "
+            f"{100 * r.get('sim_every_agent_fraction', nan):.1f} % of {r.get('sim_steps', 0)} steps "
+            f"(agent-steps {100 * r.get('sim_agent_step_fraction', nan):.1f} %); "
             f"converged at {r['converged_tick']}, {tail}")
 
 

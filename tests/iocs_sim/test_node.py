@@ -1,5 +1,5 @@
-"""The simulator node with real rclpy: lock-step ticking, the free-running command timeout, and the
-true poses of a tick in one array."""
+"""The simulator node with real rclpy: lock-step ticking, the free-running command timeout and its count
+of the steps with every command new, and the true poses of a tick in one array."""
 
 import time
 
@@ -13,8 +13,9 @@ from rclpy.parameter import Parameter
 
 from iocs_agent import names, qos
 from iocs_agent.conversions import msg_to_points, msg_to_pose, stamp_to_ns
+from iocs_agent.wire import encode_twist
 from iocs_bringup.referee import RefereeNode
-from iocs_sim.node import SimNode
+from iocs_sim.node import SimNode, parse_commanded
 
 
 @pytest.fixture
@@ -122,3 +123,31 @@ def test_each_tick_the_true_poses_also_go_out_in_one_array_in_agent_order(graph,
     for i in range(4):
         mine = next(m for m in poses[i] if stamp_to_ns(m.header.stamp) == sim.t0_ns + sim.dt_ns)
         np.testing.assert_allclose(msg_to_pose(mine), sim.poses[i], atol=1e-12)
+
+
+def test_free_running_the_simulator_counts_the_steps_whose_commands_were_all_new(graph, scenario_path, tmp_path):
+    """Its own account of "every robot commanded in the tick": a command that arrived after the step before.
+    Stepped by hand here (the executor is not spun after the start, so its timer steps nothing)."""
+    scenario = tmp_path / 's.yaml'
+    text = scenario_path.read_text().replace('../', f'{scenario_path.parent.parent}/')
+    scenario.write_text(text.replace('mode: lockstep', 'mode: free'))
+    sim, _, _ = start(graph, scenario, [])
+    steps, every, robots = sim.steps_taken, sim.steps_all_commanded, sim.robot_steps_commanded
+    sim._free_step()  # nothing came since the last step
+    for i in range(4):
+        sim._on_cmd(i, encode_twist(0.01, 0.0))
+    sim._free_step()  # all four new
+    for i in range(3):
+        sim._on_cmd(i, encode_twist(0.01, 0.0))
+    sim._free_step()  # robot 3 kept its last command
+    assert (sim.steps_taken - steps, sim.steps_all_commanded - every, sim.robot_steps_commanded - robots) == (3, 1, 7)
+    parsed = parse_commanded(f'[INFO] tick 500\n[INFO] {sim.commanded_line()}\n')
+    assert parsed == (sim.steps_all_commanded, sim.steps_taken,
+                      pytest.approx(sim.robot_steps_commanded / (4 * sim.steps_taken), abs=1e-6))
+
+
+def test_the_last_commanded_line_of_a_log_is_read_back():
+    log = ('[INFO] [1.0] [iocs_sim]: commanded: 1 of 2 steps (50.0 %), robot-steps 62.5000 %\n'
+           '[INFO] [2.0] [iocs_sim]: commanded: 990 of 1000 steps (99.0 %), robot-steps 99.8125 %\n')
+    assert parse_commanded(log) == (990, 1000, pytest.approx(0.998125))
+    assert parse_commanded('[INFO] a lock-step run says nothing of it\n') is None

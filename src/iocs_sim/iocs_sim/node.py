@@ -11,7 +11,8 @@ Modes (the scenario's ``run.mode``):
     lockstep: tick k -> k+1 only when the command of tick k of every agent has arrived; stamps and
         ``/clock`` are sim time ``k * dt``, so the run goes as fast as messages allow.
     free: a wall-clock timer at 1/dt; a robot keeps its last command at most ``command_timeout``,
-        then stops.
+        then stops. The simulator counts the steps before which every robot's command was new (it
+        arrived after the step before) and says so at the end (:meth:`SimNode.commanded_line`).
 
 Parameters:
     scenario_file (str): the scenario YAML. Required.
@@ -27,6 +28,7 @@ Parameters:
 
 from __future__ import annotations
 
+import re
 import sys
 from typing import Any
 
@@ -96,6 +98,11 @@ class SimNode(Node):
         self.received = np.zeros(self.n, dtype=bool)  # lock-step: command of this tick is in
         self.command_time_ns = np.zeros(self.n, dtype=np.int64)  # free: arrival of the last command
         self.blocked = np.zeros(self.n, dtype=bool)  # a stranger published on the robot's command topic
+        # free: steps taken, those before which every robot's command was new, and robot-steps with a new one
+        self.steps_taken = 0
+        self.steps_all_commanded = 0
+        self.robot_steps_commanded = 0
+        self._last_step_ns = 0
 
         pub_events = qos.no_pub_events()
         self.pose_pubs = [
@@ -154,6 +161,7 @@ class SimNode(Node):
             now = self.get_clock().now().nanoseconds
             self._publish_tick(now)
             self.command_time_ns[:] = now
+            self._last_step_ns = now
             self._free_timer = self.create_timer(self.dt, self._free_step)
         else:
             self._publish_tick()
@@ -205,7 +213,27 @@ class SimNode(Node):
         now = self.get_clock().now().nanoseconds
         timed_out = (now - self.command_time_ns) > self.scenario.run.command_timeout * 1e9
         self.commands[timed_out] = 0.0
+        if self.tick < self.total_ticks:
+            new = self.command_time_ns > self._last_step_ns
+            self.steps_taken += 1
+            self.steps_all_commanded += bool(new.all())
+            self.robot_steps_commanded += int(new.sum())
+            self._last_step_ns = now
         self._advance(now)
+
+    def commanded_line(self) -> str:
+        """Free-running: how many steps had a new command of every robot (arrived after the step before,
+        the simulator's own account), e.g. ``commanded: 990 of 1000 steps (99.0 %), robot-steps 99.8 %``
+        (read back by :func:`parse_commanded`)."""
+        steps = max(self.steps_taken, 1)
+        return (f'commanded: {self.steps_all_commanded} of {self.steps_taken} steps '
+                f'({100.0 * self.steps_all_commanded / steps:.1f} %), robot-steps '
+                f'{100.0 * self.robot_steps_commanded / (steps * self.n):.4f} %')
+
+    def shutdown(self) -> None:
+        """Say how well the robots were commanded (free-running); on SIGINT/SIGTERM."""
+        if self.mode == 'free' and self.steps_taken:
+            self.get_logger().info(self.commanded_line())
 
     def _advance(self, stamp_ns: int | None = None) -> None:
         """Move every robot by its command for one tick and publish the new poses."""
@@ -233,6 +261,19 @@ class SimNode(Node):
         for pub, pose in zip(self.pose_pubs, self.poses, strict=True):
             pub.publish(pose_to_bytes(pose, stamp_ns))
         self.truth_array_pub.publish(points_to_bytes(self.poses, stamp_ns, names.WORLD_FRAME))
+
+
+_COMMANDED = re.compile(r'commanded: (\d+) of (\d+) steps \([0-9.]+ %\), robot-steps ([0-9.]+) %')
+
+
+def parse_commanded(log: str) -> tuple[int, int, float] | None:
+    """``(steps with every robot's command new, steps, fraction of robot-steps)`` from the last
+    :meth:`SimNode.commanded_line` in a simulator's log, or None if it has none."""
+    found = _COMMANDED.findall(log)
+    if not found:
+        return None
+    every, steps, robot_pct = found[-1]
+    return int(every), int(steps), float(robot_pct) / 100.0
 
 
 def main(args: list[str] | None = None) -> int:
