@@ -418,6 +418,9 @@ def test_a_pack_refuses_a_node_that_is_not_a_member_and_names_a_member_without_a
     leader = AgentNode(0, str(SCENARIOS / 'paper_static.yaml'), context=context, pack=pack,
                        parameter_overrides=[Parameter('check_publishers', value=False)])
     try:
+        assert '/agent_0/pose' in {sub.topic_name for sub in leader.subscriptions}  # the refused node took nothing
+        with pytest.raises(ValueError, match='agent 0 has a node in this pack already'):
+            AgentNode(0, str(SCENARIOS / 'paper_static.yaml'), context=context, pack=pack)
         leader.state_pub.publish = lambda data: None
         leader.cmd_pub.get_subscription_count = lambda: 1
         leader.cmd_pub.publish = lambda data: None

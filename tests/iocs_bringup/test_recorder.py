@@ -1,16 +1,19 @@
 """The recorder node takes what arrived itself: every message, stamped with the time DDS received it
-(not when it was taken), in that order across topics; a bad take period is refused."""
+(not when it was taken), in that order across topics, a topic's stamps never going back; a bad take
+period is refused."""
 
 from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
+from iocs_agent.conversions import pose_to_bytes
 from iocs_agent.wire import decode_pose_stamped
 from iocs_bringup.bagread import read_bag
 from iocs_bringup.recorder import RecorderNode
@@ -76,10 +79,45 @@ def test_what_arrived_before_the_end_is_written_at_shutdown(context, tmp_path):
         rec.shutdown()  # no take before: shutdown takes it
         source.destroy_node()
         rec.destroy_node()
-    assert [topic for topic, _, _ in read_bag(tmp_path / 'bag').messages] == ['/c']
+    bag = read_bag(tmp_path / 'bag')
+    assert bag.complete and [topic for topic, _, _ in bag.messages] == ['/c']
 
 
 @pytest.mark.parametrize('period', [0.0, -0.02, 2.0])
 def test_a_take_period_out_of_range_is_refused(context, tmp_path, period):
     with pytest.raises(ValueError, match='take_period'):
         recorder(context, tmp_path / 'bag', take_period=period)
+
+
+class _Repaired:
+    """A subscription whose second message DDS received before its first (the first was lost and repaired)."""
+
+    msg_type = PoseStamped
+
+    def __init__(self, messages: list[tuple[bytes, int]]) -> None:
+        self.handle = self
+        self._messages = list(messages)
+
+    def take_message(self, _msg_type, _raw):
+        if not self._messages:
+            return None
+        data, received = self._messages.pop(0)
+        return data, {'received_timestamp': received}
+
+
+def test_a_message_repaired_after_a_later_one_keeps_its_place_in_its_topic(context, tmp_path):
+    """The readers of a lock-step bag take a topic's j-th command for tick j: stamps never go back."""
+    rec = recorder(context, tmp_path / 'bag')
+    try:
+        rec.bag.add_topic('/a', 'geometry_msgs/msg/PoseStamped', [])
+        first, second = (pose_to_bytes(np.array([float(k), 0.0, 0.0]), k) for k in (1, 2))
+        rec._topic_subs['/a'] = _Repaired([(first, 2_000), (second, 1_000)])
+        assert rec.take_all() == 2
+        rec._topic_subs['/a'] = _Repaired([(pose_to_bytes(np.zeros(3), 3), 1_500)])  # the next take, earlier still
+        assert rec.take_all() == 1
+    finally:
+        rec.shutdown()
+        rec.destroy_node()
+    messages = [(topic, stamp, decode_pose_stamped(data).stamp_ns) for topic, stamp, data in
+                read_bag(tmp_path / 'bag').messages]
+    assert messages == [('/a', 2_000, 1), ('/a', 2_000, 2), ('/a', 2_000, 3)]

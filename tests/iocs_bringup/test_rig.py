@@ -73,6 +73,7 @@ def test_emulated_bridges_wait_for_their_robots_device_links():
         assert bridge.start_after == (link,)
         assert f'/agent_{i}/odom' in rig.record_topics
     assert rig.publishers['/agent_1/pose'] == {'/iocs_emulated_robots'}
+    assert rig.truth_array == ''  # the emulated robots publish one pose topic per robot, and no array
     order = [p.role for p in rig.processes]
     assert order.index('pose_source') < order.index('bridge')  # the links exist before a bridge starts
 

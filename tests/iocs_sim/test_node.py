@@ -143,11 +143,11 @@ def test_free_running_the_simulator_counts_the_steps_whose_commands_were_all_new
     assert (sim.steps_taken - steps, sim.steps_all_commanded - every, sim.robot_steps_commanded - robots) == (3, 1, 7)
     parsed = parse_commanded(f'[INFO] tick 500\n[INFO] {sim.commanded_line()}\n')
     assert parsed == (sim.steps_all_commanded, sim.steps_taken,
-                      pytest.approx(sim.robot_steps_commanded / (4 * sim.steps_taken), abs=1e-6))
+                      pytest.approx(sim.robot_steps_commanded / (4 * sim.steps_taken), abs=5e-4))  # 0.1 %
 
 
 def test_the_last_commanded_line_of_a_log_is_read_back():
-    log = ('[INFO] [1.0] [iocs_sim]: commanded: 1 of 2 steps (50.0 %), robot-steps 62.5000 %\n'
-           '[INFO] [2.0] [iocs_sim]: commanded: 990 of 1000 steps (99.0 %), robot-steps 99.8125 %\n')
-    assert parse_commanded(log) == (990, 1000, pytest.approx(0.998125))
+    log = ('[INFO] [1.0] [iocs_sim]: commanded: 1 of 2 steps (50.0 %), robot-steps 62.5 %\n'
+           '[INFO] [2.0] [iocs_sim]: commanded: 990 of 1000 steps (99.0 %), robot-steps 99.8 %\n')
+    assert parse_commanded(log) == (990, 1000, pytest.approx(0.998))
     assert parse_commanded('[INFO] a lock-step run says nothing of it\n') is None

@@ -227,19 +227,26 @@ class PackedAgents:
         for node in self._watched:
             node.watchdog()
 
+    def admit(self, agent_id: int) -> None:
+        """A node of ``agent_id`` is being made in this process; call it before anything else of the pack.
+
+        Raises:
+            ValueError: the pack knows its ``members`` and ``agent_id`` is not one of them (its states
+                would reach the packed observers twice), or a node of it was admitted already.
+        """
+        if self.members and agent_id not in self.members:
+            raise ValueError(f'agent {agent_id} is not one of the members of its pack '
+                             f'({", ".join(map(str, sorted(self.members)))})')
+        if agent_id in self._joined:
+            raise ValueError(f'agent {agent_id} has a node in this pack already')
+        self._joined.add(agent_id)
+
     def join_steps(self, node: AgentNode, wait: float, observe: bool = False) -> None:
         """An agent whose law steps (and with ``observe`` its own poses' observations) are taken with the
         others'; they wait for it at most ``wait`` [s] (one timer for both batches: a batch that begins to
         wait while the other does waits less).
 
-        Raises:
-            ValueError: the pack knows its ``members`` and ``node``'s agent is not one of them (its state
-                would reach the packed observers twice, and a member without a node would starve them).
         """
-        if self.members and node.agent_id not in self.members:
-            raise ValueError(f'agent {node.agent_id} is not one of the members of its pack '
-                             f'({", ".join(map(str, sorted(self.members)))})')
-        self._joined.add(node.agent_id)
         if self._partial is None:
             self._partial = node.create_timer(wait, self._flush_partial)
             self._partial.cancel()
@@ -389,6 +396,7 @@ class AgentNode(Node):
         # Poses and states arrive as their CDR bytes (raw), read by iocs_agent.wire: rclpy's message objects
         # cost more per message than the control law.
         self._pack = pack if pack is not None else PackedAgents()
+        self._pack.admit(self.agent_id)  # before anything of it: a refused node leaves the pack as it was
         # A packed neighbour's pose is taken with its owner's QoS: one subscription for both, and this agent gets
         # exactly the poses the neighbour observed (whose states it pairs them with).
         for agent in [self.agent_id, *self.neighbours]:

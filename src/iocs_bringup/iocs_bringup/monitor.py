@@ -110,8 +110,7 @@ class MonitorNode(Node):
         except ValueError as exc:
             self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
             return
-        self.last_truth_time = time.monotonic()
-        self.received += 1
+        self._heard_truth(1)
         if is_lost(msg):  # the camera did not see the robot (a vision rig's truth is its pose topics)
             return
         if self._inputs_are_truth:
@@ -139,13 +138,17 @@ class MonitorNode(Node):
             self.get_logger().error(f'ignoring true poses of {len(poses)} agents (the run has {n})',
                                     throttle_duration_sec=5.0)
             return
-        self.last_truth_time = time.monotonic()
-        self.received += n
+        self._heard_truth(n)
         for agent in range(n):
             if self._inputs_are_truth:
                 self._on_input(agent)
             if self.goal_stamp_ns is not None:
                 self._track(agent, fields.stamp_ns, poses[agent])
+
+    def _heard_truth(self, poses: int) -> None:
+        """``poses`` true poses (or lost reports) taken now."""
+        self.last_truth_time = time.monotonic()
+        self.received += poses
 
     def _track(self, agent: int, stamp_ns: int, pose: FloatArray) -> None:
         """Feed the tracker one true pose (world frame, SI) stamped ``stamp_ns``, once the goal is known."""

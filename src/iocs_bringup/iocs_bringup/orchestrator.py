@@ -386,8 +386,9 @@ class _Execution:
                 monitor = MonitorNode(self.tracker, sc.run.mode, self.rig.truth_topics, self.rig.truth_array,
                                       context=context)
             self._publishers = PublisherWatch(monitor)
-            # The lean executor: the monitor takes every pose of every agent (at N = 64, free-running, it cost
-            # this process 0.29 core on rclpy's single-threaded executor, 0.17 on the events executor).
+            # The lean executor: the monitor takes a message per pose (per tick with the simulator's /sim/poses; at
+            # N = 64, free-running, one per pose cost this process 0.29 core on rclpy's single-threaded executor,
+            # 0.17 on the events executor).
             executor = make_executor(executor_kind(default=LEAN_EXECUTOR), context=context)
             executor.add_node(monitor)
             self._start_children(startup_timeout)

@@ -3,13 +3,14 @@
 Parameters:
     bag_path (str): bag directory to create. Required.
     topics (string array): ``topic=package/msg/Type`` entries. Required.
-    flush_period (float, s, default 0.5): a SIGKILL loses at most about this much.
+    flush_period (float, s, default 0.5): a SIGKILL loses at most about this much (and ``take_period``).
     take_period (float, s, default 0.02): how often the messages that arrived are taken and written.
         It changes no stamp, only how many messages are taken at once.
 
 A topic is subscribed once it has publishers, with their QoS (reliable only if all publishers are,
 transient local only if all are), so that a best-effort camera and a latched goal are both recorded.
-Messages are written as the serialised bytes that arrive, stamped with the time DDS received them.
+Messages are written as the serialised bytes that arrive, stamped with the time DDS received them
+(never earlier than the topic's message before: a message repaired after a later one keeps its place).
 
 The recorder node is not spun: its subscriptions keep what arrives (depth 1000 each), and a timer of
 a second node, ``iocs_recorder_loop``, takes it all every ``take_period``. A callback per message cost
@@ -80,6 +81,7 @@ class RecorderNode(Node):
         for msgtype in set(self.wanted.values()):
             message_class(msgtype)  # fail now on a type that does not import
         self._topic_subs: dict[str, Any] = {}
+        self._last_stamp: dict[str, int] = {}  # topic -> the stamp [ns] of its newest message written
         self.get_logger().info(f'recording {len(self.wanted)} topics to {path}')
 
     @property
@@ -114,22 +116,32 @@ class RecorderNode(Node):
                 message_class(msgtype), topic, _never_called, profile, raw=True, event_callbacks=qos.no_sub_events())
 
     def take_all(self) -> int:
-        """Write every message that arrived since the last call, in the order DDS received them, each
-        stamped with that time [ns, system clock]; returns how many."""
+        """Write every message that arrived since the last call, each stamped with the time DDS received
+        it [ns, system clock], in that order within the call; returns how many.
+
+        A topic's stamps never decrease: DDS stamps a message when it enters the reader's queue, so one
+        that was lost and repaired after a later one got the earlier stamp; it keeps its place (the
+        readers of a lock-step bag take a topic's j-th message for tick j) with its predecessor's stamp.
+        """
         batch: list[tuple[int, str, bytes]] = []
         for topic, sub in self._topic_subs.items():
             handle, msg_type = sub.handle, sub.msg_type
+            last = self._last_stamp.get(topic, 0)
             while (taken := handle.take_message(msg_type, True)) is not None:
-                batch.append((taken[1]['received_timestamp'], topic, taken[0]))
-        batch.sort(key=lambda m: m[0])
+                last = max(last, taken[1]['received_timestamp'])
+                batch.append((last, topic, taken[0]))
+            self._last_stamp[topic] = last
+        batch.sort(key=lambda m: m[0])  # stable: a topic's equal stamps keep their order
         for stamp_ns, topic, data in batch:
             self.bag.write(topic, stamp_ns, data)
         return len(batch)
 
     def shutdown(self) -> None:
         """Write what has arrived and close the bag (summary and metadata.yaml); on SIGINT/SIGTERM."""
-        self.take_all()
-        self.bag.close()
+        try:
+            self.take_all()
+        finally:
+            self.bag.close()
         self.get_logger().info(f'closed the bag: {self.bag.count} messages')
 
 
@@ -142,7 +154,11 @@ class RecorderLoop(Node):
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(LOOP_NODE_NAME, **{**NODE_DEFAULTS, **node_kwargs})
-        self.recorder = RecorderNode(context=self.context)
+        try:
+            self.recorder = RecorderNode(context=self.context)
+        except BaseException:
+            self.destroy_node()
+            raise
         rec = self.recorder
         self._subscribe = self.create_timer(_SUBSCRIBE_PERIOD, self._subscribe_new)
         self.create_timer(rec.take_period, rec.take_all)
@@ -154,8 +170,10 @@ class RecorderLoop(Node):
             self._subscribe.cancel()
 
     def shutdown(self) -> None:
-        self.recorder.shutdown()
-        self.recorder.destroy_node()
+        try:
+            self.recorder.shutdown()
+        finally:
+            self.recorder.destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

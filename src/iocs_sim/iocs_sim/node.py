@@ -228,7 +228,7 @@ class SimNode(Node):
         steps = max(self.steps_taken, 1)
         return (f'commanded: {self.steps_all_commanded} of {self.steps_taken} steps '
                 f'({100.0 * self.steps_all_commanded / steps:.1f} %), robot-steps '
-                f'{100.0 * self.robot_steps_commanded / (steps * self.n):.4f} %')
+                f'{100.0 * self.robot_steps_commanded / (steps * self.n):.1f} %')
 
     def shutdown(self) -> None:
         """Say how well the robots were commanded (free-running); on SIGINT/SIGTERM."""
