@@ -244,9 +244,7 @@ class PackedAgents:
     def join_steps(self, node: AgentNode, wait: float, observe: bool = False) -> None:
         """An agent whose law steps (and with ``observe`` its own poses' observations) are taken with the
         others'; they wait for it at most ``wait`` [s] (one timer for both batches: a batch that begins to
-        wait while the other does waits less).
-
-        """
+        wait while the other does waits less)."""
         if self._partial is None:
             self._partial = node.create_timer(wait, self._flush_partial)
             self._partial.cancel()
