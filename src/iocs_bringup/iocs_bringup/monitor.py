@@ -122,7 +122,9 @@ class MonitorNode(Node):
         except ValueError as exc:
             self.get_logger().error(f'agent {agent}: ignoring a pose: {exc}', throttle_duration_sec=5.0)
             return
-        self._track(agent, msg.stamp_ns, pose)
+        tick = self._run_tick(msg.stamp_ns, f'agent {agent}: ignoring a pose')
+        if tick is not None:
+            self._track(agent, tick, pose)
 
     def _on_truth_array(self, data: bytes) -> None:
         """Every agent's true pose of one tick (agent order, world frame), as the CDR bytes of a PoseArray."""
@@ -139,26 +141,32 @@ class MonitorNode(Node):
                                     throttle_duration_sec=5.0)
             return
         self._heard_truth(n)
-        for agent in range(n):
-            if self._inputs_are_truth:
+        if self._inputs_are_truth:
+            for agent in range(n):
                 self._on_input(agent)
-            if self.goal_stamp_ns is not None:
-                self._track(agent, fields.stamp_ns, poses[agent])
+        tick = None if self.goal_stamp_ns is None else self._run_tick(fields.stamp_ns, 'ignoring true poses')
+        if tick is not None:
+            for agent in range(n):
+                self._track(agent, tick, poses[agent])
 
     def _heard_truth(self, poses: int) -> None:
         """``poses`` true poses (or lost reports) taken now."""
         self.last_truth_time = time.monotonic()
         self.received += poses
 
-    def _track(self, agent: int, stamp_ns: int, pose: FloatArray) -> None:
-        """Feed the tracker one true pose (world frame, SI) stamped ``stamp_ns``, once the goal is known."""
+    def _run_tick(self, stamp_ns: int, ignoring: str) -> int | None:
+        """The tick of a true pose stamped ``stamp_ns`` once the goal is known, or None before the start
+        or outside the run (said, starting with ``ignoring``)."""
         assert self.goal_stamp_ns is not None
         tick = tick_of_stamp(stamp_ns, self.goal_stamp_ns, self.tracker.control.dt)
         if tick < 0:  # taken before the start: a camera that runs before the run does
-            return
+            return None
         if tick > self.tracker.last_start + self.tracker.max_ticks + LATE_TICKS:
-            self.get_logger().error(f'agent {agent}: ignoring a pose of tick {tick}, outside the run',
-                                    throttle_duration_sec=5.0)
-            return
+            self.get_logger().error(f'{ignoring} of tick {tick}, outside the run', throttle_duration_sec=5.0)
+            return None
+        return tick
+
+    def _track(self, agent: int, tick: int, pose: FloatArray) -> None:
+        """Feed the tracker one true pose (world frame, SI) of ``tick``."""
         self.newest_ticks[agent] = max(self.newest_ticks.get(agent, tick), tick)
         self.tracker.on_pose(agent, tick, pose)
